@@ -1,0 +1,79 @@
+"""Command line: `cosim run SCENARIO --out DIR` (also `python -m cosim`).
+
+Exit status: 0 complete, 1 the run stopped early (FMU error, interrupt; the
+results so far are written), 2 bad input (scenario file, FMU misfit, output
+directory), with a one-line message and no traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .config import ScenarioError
+
+
+def _progress_bar(total_steps: int, quiet: bool):
+    if quiet:
+        return None
+    from tqdm import tqdm
+    bar = tqdm(total=total_steps, unit="step", unit_scale=True, file=sys.stderr, mininterval=0.5,
+               dynamic_ncols=True)
+
+    def update(n):
+        if n is None:
+            bar.close()
+        else:
+            bar.update(n)
+    return update
+
+
+def cmd_run(args) -> int:
+    from .config import load_scenario
+    from .runner import run_scenario
+    scenario = load_scenario(args.scenario)
+    progress = _progress_bar(scenario.n_steps, args.quiet)
+    summary, _ = run_scenario(args.scenario, args.out, force=args.force, progress=progress,
+                              plots=not args.no_plots)
+    for w in summary["warnings"]:
+        print(f"cosim: warning: {w}", file=sys.stderr)
+    if not summary["complete"]:
+        err = summary["error"] or {}
+        print(f"cosim: run INCOMPLETE: {err.get('message', 'stopped early')}; "
+              f"results up to t = {summary['time_reached']:.6g} s kept in {args.out}", file=sys.stderr)
+        for line in err.get("fmu_log", [])[-15:]:
+            print(f"  {err.get('component', '?')} log: {line}", file=sys.stderr)
+        return 1
+    m = summary["metrics"]
+    print(f"{summary['scenario']}: complete, {summary['time_reached']:.6g} s simulated, "
+          f"real-time factor {summary['real_time_factor']:.1f}; results in {args.out}")
+    for key in ("M1_std_Nm", "M1_mean_Nm", "F_sup_max_N", "hand_tracking_rms_m"):
+        if key in m:
+            print(f"  {key} = {m[key]:.4g}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="cosim", description="exocosim co-simulation master (FMI 2.0, fmpy)")
+    sub = ap.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run a scenario and write results.csv, summary.json and plots")
+    run.add_argument("scenario", help="scenario TOML file, or the name of one in cosim/scenarios (e.g. free)")
+    run.add_argument("--out", required=True, type=Path, help="results directory")
+    run.add_argument("--force", action="store_true", help="replace an existing results directory")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    run.set_defaults(func=cmd_run)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ScenarioError as e:
+        print(f"cosim: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,212 @@
+"""One FMI 2.0 co-simulation FMU in the master: loading, life cycle, fast I/O.
+
+The hot path (set inputs, doStep, get outputs) goes through fmpy's FMU2Slave
+function wrappers with ctypes arrays allocated once, so a step costs no Python
+allocation. The FMU's log messages are kept (the last `LOG_KEEP`) so that an
+error can be reported with what the FMU said.
+"""
+from __future__ import annotations
+
+import collections
+import ctypes
+import hashlib
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, \
+    fmi2CallbackFreeMemoryTYPE, fmi2Real, fmi2Integer, fmi2Boolean, fmi2ValueReference
+from fmpy.fmi1 import calloc, free
+
+LOG_KEEP = 50
+STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
+C_TYPES = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}
+
+
+class FMUError(Exception):
+    """An FMU call returned error or fatal (or the FMU could not be loaded)."""
+
+    def __init__(self, component: str, time: float | None, call: str, status: str, log: list[str]):
+        self.component, self.time, self.call, self.status, self.log = component, time, call, status, log
+        when = f" at t = {time:.6g} s" if time is not None else ""
+        super().__init__(f"component {component}{when}: {call} returned {status}")
+
+
+@dataclass(frozen=True)
+class Variable:
+    name: str
+    vr: int
+    type: str          # Real, Integer, Boolean, String, Enumeration
+    causality: str
+    variability: str
+    unit: str | None
+    start: Any
+
+
+def _unit(v) -> str | None:
+    if v.unit:
+        return v.unit
+    if v.declaredType is not None and getattr(v.declaredType, "unit", None):
+        return v.declaredType.unit
+    return None
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+class IOBlock:
+    """Value references and a preallocated value array for one FMI type."""
+
+    def __init__(self, type_name: str, names: list[str], variables: dict[str, Variable]):
+        self.type = type_name
+        self.names = names
+        n = len(names)
+        self.n = n
+        self.vr = (fmi2ValueReference * n)(*[variables[k].vr for k in names])
+        self.values = (C_TYPES[type_name] * n)()
+        self.array = np.ctypeslib.as_array(self.values) if n else np.zeros(0)
+        self.index = {k: i for i, k in enumerate(names)}
+
+
+class Component:
+    """An instantiated FMU filling one slot of the system."""
+
+    def __init__(self, name: str, fmu_path: Path):
+        self.name = name
+        self.path = Path(fmu_path)
+        self.log: collections.deque[str] = collections.deque(maxlen=LOG_KEEP)
+        self.md = read_model_description(str(self.path), validate=False)
+        if self.md.fmiVersion != "2.0":
+            raise ValueError(f"{self.path}: FMI version {self.md.fmiVersion}; only FMI 2.0 is supported")
+        if self.md.coSimulation is None:
+            raise ValueError(f"{self.path}: not a co-simulation FMU (no <CoSimulation> element)")
+        self.variables: dict[str, Variable] = {
+            v.name: Variable(v.name, v.valueReference, v.type, v.causality, v.variability, _unit(v), v.start)
+            for v in self.md.modelVariables}
+        self.fmu: FMU2Slave | None = None
+        self._unzipdir: str | None = None
+        self.instantiated = False
+        self.inputs: dict[str, IOBlock] = {}
+        self.outputs: dict[str, IOBlock] = {}
+
+    # -- life cycle -----------------------------------------------------------------
+    def instantiate(self) -> None:
+        self._unzipdir = tempfile.mkdtemp(prefix=f"cosim_{self.name}_")
+        extract(str(self.path), self._unzipdir)
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzipdir,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._logger)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy   # formats the FMU's printf-style messages
+            addLoggerProxy(ctypes.byref(self._callbacks))
+        except Exception:
+            pass
+        self.call("fmi2Instantiate", self.fmu.instantiate, callbacks=self._callbacks, loggingOn=True)
+        self.instantiated = True
+
+    def _logger(self, component, instance_name, status, category, message):
+        label = STATUS[status] if 0 <= status < len(STATUS) else str(status)
+        self.log.append(f"[{label}] {message.decode('utf-8', 'replace').rstrip()}")
+
+    def call(self, what: str, f, *args, time: float | None = None, **kwargs):
+        """Run an FMI call; turn a failure into FMUError with the FMU's log."""
+        try:
+            return f(*args, **kwargs)
+        except FMICallException as e:
+            raise FMUError(self.name, time, what, STATUS[e.status] if 0 <= e.status < 6 else str(e.status),
+                           list(self.log)) from None
+        except Exception as e:   # instantiate returning NULL, a missing binary, ...
+            raise FMUError(self.name, time, what, f"failure ({e})", list(self.log)) from None
+
+    def setup_experiment(self, start: float, stop: float) -> None:
+        self.call("fmi2SetupExperiment", self.fmu.setupExperiment, startTime=start, stopTime=stop)
+
+    def enter_initialization(self) -> None:
+        self.call("fmi2EnterInitializationMode", self.fmu.enterInitializationMode)
+
+    def exit_initialization(self) -> None:
+        self.call("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)
+
+    def set_value(self, name: str, value: Any, time: float | None = None) -> None:
+        v = self.variables[name]
+        setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger, "Enumeration": self.fmu.setInteger,
+                  "Boolean": self.fmu.setBoolean, "String": self.fmu.setString}[v.type]
+        if v.type == "String":
+            value = value.encode("utf-8") if isinstance(value, str) else value
+        self.call(f"fmi2Set{v.type if v.type != 'Enumeration' else 'Integer'}({name})", setter, [v.vr], [value],
+                  time=time)
+
+    def get_value(self, name: str) -> Any:
+        v = self.variables[name]
+        getter = {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger, "Enumeration": self.fmu.getInteger,
+                  "Boolean": self.fmu.getBoolean, "String": self.fmu.getString}[v.type]
+        return self.call(f"fmi2Get{v.type}({name})", getter, [v.vr])[0]
+
+    def terminate_and_free(self, terminate: bool = True) -> None:
+        """Best effort: after a fatal error only freeing is allowed, and it may fail too."""
+        if self.fmu is not None and self.instantiated:
+            try:
+                if terminate:
+                    self.fmu.terminate()
+            except Exception:
+                pass
+            try:
+                self.fmu.freeInstance()
+            except Exception:
+                pass
+            self.instantiated = False
+        if self._unzipdir:
+            shutil.rmtree(self._unzipdir, ignore_errors=True)
+            self._unzipdir = None
+
+    # -- fast I/O for the stepping loop ----------------------------------------------
+    def prepare_io(self, inputs: list[str], outputs: list[str]) -> None:
+        """Allocate arrays for the variables exchanged every step, grouped by type."""
+        def group(names):
+            blocks = {}
+            for t in ("Real", "Integer", "Boolean"):
+                sel = [k for k in names if self.variables[k].type in ((t, "Enumeration") if t == "Integer" else (t,))]
+                if sel:
+                    blocks[t] = IOBlock(t, sel, self.variables)
+            return blocks
+
+        self.inputs, self.outputs = group(inputs), group(outputs)
+        f = self.fmu
+        c = f.component
+        self._setters = [(getattr(f, f"fmi2Set{t}"), c, b.vr, b.n, b.values, t) for t, b in self.inputs.items()]
+        self._getters = [(getattr(f, f"fmi2Get{t}"), c, b.vr, b.n, b.values, t) for t, b in self.outputs.items()]
+        self._do_step = f.fmi2DoStep
+
+    def push_inputs(self, time: float) -> None:
+        for fn, c, vr, n, values, t in self._setters:
+            try:
+                fn(c, vr, n, values)
+            except FMICallException as e:
+                raise FMUError(self.name, time, f"fmi2Set{t}", STATUS[e.status], list(self.log)) from None
+
+    def do_step(self, time: float, step: float) -> None:
+        try:
+            self._do_step(self.fmu.component, time, step, 1)
+        except FMICallException as e:
+            raise FMUError(self.name, time, "fmi2DoStep", STATUS[e.status] if e.status < 6 else str(e.status),
+                           list(self.log)) from None
+
+    def pull_outputs(self, time: float) -> None:
+        for fn, c, vr, n, values, t in self._getters:
+            try:
+                fn(c, vr, n, values)
+            except FMICallException as e:
+                raise FMUError(self.name, time, f"fmi2Get{t}", STATUS[e.status], list(self.log)) from None

@@ -1,0 +1,306 @@
+"""System and scenario files (TOML): parse, check every key, resolve paths.
+
+A system file describes the test stand: which FMU fills each component slot,
+each slot's step, the step order, the connections (input = output) and default
+parameters. A scenario file names a system file and adds the run: start, stop,
+base step, coupling, parameters, recorded variables and scenario events. It can
+override any slot, so swapping an FMU is one line:
+
+    [components]
+    Task = { fmu = "plc/TaskPLC.fmu" }
+
+Every problem raises ScenarioError naming the file and the key. Port-level
+checks (that ports exist, types, causalities, units) need the FMUs' model
+descriptions and live in cosim.connections.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+COUPLINGS = ("gauss-seidel", "jacobi")
+
+
+class ScenarioError(Exception):
+    """A problem in a system or scenario file: one line naming the file and the key."""
+
+    def __init__(self, file: Path | str, key: str, message: str):
+        self.file, self.key, self.message = str(file), key, message
+        super().__init__(f"{file}: {key}: {message}" if key else f"{file}: {message}")
+
+
+@dataclass(frozen=True)
+class ComponentSpec:
+    name: str
+    fmu: Path
+    step: float | None        # s; None = the base step
+    source: tuple[str, str]   # (file, key) that defined the FMU, for messages
+
+
+@dataclass(frozen=True)
+class Connection:
+    dst: tuple[str, str]      # (component, input)
+    src: tuple[str, str]      # (component, output)
+    source: tuple[str, str]   # (file, key) of the connection, for messages
+
+
+@dataclass(frozen=True)
+class Event:
+    time: float
+    target: tuple[str, str]   # (component, variable)
+    value: Any
+    source: tuple[str, str]
+
+
+@dataclass
+class Scenario:
+    path: Path
+    name: str
+    description: str
+    system_path: Path | None
+    components: dict[str, ComponentSpec]        # in step order
+    init_order: list[str]
+    connections: list[Connection]
+    parameters: dict[tuple[str, str], tuple[Any, tuple[str, str]]]   # (comp, var) -> (value, (file, key))
+    start: float
+    stop: float
+    step: float
+    coupling: str
+    seed: int
+    record: list[str] | None                    # None: every output
+    record_every: int
+    events: list[Event]
+    metrics: dict[str, str] = field(default_factory=dict)
+
+    def step_multiple(self, component: str) -> int:
+        spec = self.components[component]
+        return 1 if spec.step is None else round(spec.step / self.step)
+
+    @property
+    def n_steps(self) -> int:
+        return round((self.stop - self.start) / self.step)
+
+
+# -- small typed readers ---------------------------------------------------------
+class _Table:
+    """A TOML table that remembers where it came from and which keys were read."""
+
+    def __init__(self, data: dict, file: Path, prefix: str = ""):
+        self.data, self.file, self.prefix = data, file, prefix
+
+    def key(self, k: str) -> str:
+        return f"{self.prefix}{k}"
+
+    def error(self, k: str, message: str) -> ScenarioError:
+        return ScenarioError(self.file, self.key(k), message)
+
+    def check_keys(self, allowed: set[str]) -> None:
+        for k in self.data:
+            if k not in allowed:
+                raise self.error(k, f"unknown key; expected one of {', '.join(sorted(allowed))}")
+
+    def get(self, k: str, kind: type | tuple, default=..., what: str = ""):
+        if k not in self.data:
+            if default is ...:
+                raise self.error(k, f"missing; expected {what or _kind_name(kind)}")
+            return default
+        v = self.data[k]
+        if kind is float and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if not isinstance(v, kind) or (isinstance(v, bool) and kind in (int, float)):
+            raise self.error(k, f"expected {what or _kind_name(kind)}, got {v!r}")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise self.error(k, f"expected a finite number, got {v!r}")
+        return v
+
+    def table(self, k: str) -> "_Table":
+        v = self.get(k, dict, {}, "a table")
+        return _Table(v, self.file, f"{self.key(k)}.")
+
+
+def _kind_name(kind) -> str:
+    names = {float: "a number", int: "an integer", str: "a string", dict: "a table", list: "a list", bool: "true/false"}
+    if isinstance(kind, tuple):
+        return " or ".join(names.get(k, k.__name__) for k in kind)
+    return names.get(kind, kind.__name__)
+
+
+def _load_toml(path: Path, what: str) -> dict:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ScenarioError(path, "", f"{what} file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(path, "", f"not valid TOML: {e}") from None
+    except OSError as e:
+        raise ScenarioError(path, "", f"cannot read {what} file: {e.strerror}") from None
+
+
+def _variable_ref(t: _Table, k: str, text: Any) -> tuple[str, str]:
+    if not isinstance(text, str) or text.count(".") < 1 or not all(text.split(".", 1)):
+        raise t.error(k, f"expected 'Component.variable', got {text!r}")
+    comp, var = text.split(".", 1)
+    return comp, var
+
+
+# -- the files ---------------------------------------------------------------------
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    """A path, or the name of a scenario shipped in cosim/scenarios/ (e.g. 'free')."""
+    p = Path(name_or_path)
+    if p.exists() or p.suffix == ".toml" or len(p.parts) > 1:
+        return p
+    return SCENARIO_DIR / f"{p}.toml"
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    path = resolve_scenario_path(name_or_path)
+    doc = _Table(_load_toml(path, "scenario"), path)
+    doc.check_keys({"scenario", "components", "connections", "parameters", "events", "metrics"})
+    sc = doc.table("scenario")
+    sc.check_keys({"name", "description", "system", "start", "stop", "step", "coupling", "seed", "record",
+                   "record_every", "order", "init_order"})
+
+    components: dict[str, ComponentSpec] = {}
+    connections: dict[tuple[str, str], Connection] = {}
+    parameters: dict[tuple[str, str], tuple[Any, str]] = {}
+    order: list[str] | None = None
+    init_order: list[str] | None = None
+    system_path = None
+    if "system" in sc.data:
+        system_path = (path.parent / sc.get("system", str, what="a path to a system file")).resolve()
+        sysdoc = _Table(_load_toml(system_path, "system"), system_path)
+        sysdoc.check_keys({"system", "components", "connections", "parameters"})
+        st = sysdoc.table("system")
+        st.check_keys({"name", "description", "order", "init_order"})
+        order = _name_list(st, "order")
+        init_order = _name_list(st, "init_order")
+        _read_components(sysdoc.table("components"), components)
+        _read_connections(sysdoc.table("connections"), connections)
+        _read_parameters(sysdoc.table("parameters"), parameters)
+    _read_components(doc.table("components"), components)
+    _read_connections(doc.table("connections"), connections)
+    _read_parameters(doc.table("parameters"), parameters)
+    order = _name_list(sc, "order") or order or list(components)
+    init_order = _name_list(sc, "init_order") or init_order or list(reversed(order))
+    if not components:
+        raise ScenarioError(path, "components", "no components: name a system file or list components")
+    for key, names in (("order", order), ("init_order", init_order)):
+        src = sc if key in sc.data else None
+        missing = [c for c in components if c not in names]
+        extra = [c for c in names if c not in components]
+        if missing or extra or len(set(names)) != len(names):
+            where = src.key(key) if src else key
+            raise ScenarioError(path, where, f"must list every component once; missing {missing}, unknown {extra}")
+    components = {c: components[c] for c in order}
+
+    start = sc.get("start", float, 0.0)
+    stop = sc.get("stop", float)
+    step = sc.get("step", float)
+    if not step > 0:
+        raise sc.error("step", f"base step must be > 0 s, got {step}")
+    if not stop > start:
+        raise sc.error("stop", f"must be > start = {start} s, got {stop}")
+    if not _is_multiple(stop - start, step):
+        raise sc.error("stop", f"stop - start = {stop - start} s is not a whole number of base steps of {step} s")
+    for spec in components.values():
+        if spec.step is not None and not _is_multiple(spec.step, step):
+            raise ScenarioError(path, f"components.{spec.name}.step",
+                                f"{spec.step} s is not a whole multiple of the base step {step} s")
+    coupling = sc.get("coupling", str, "gauss-seidel")
+    if coupling not in COUPLINGS:
+        raise sc.error("coupling", f"expected one of {', '.join(COUPLINGS)}, got {coupling!r}")
+    record = sc.get("record", list, None, "a list of 'Component.variable' names")
+    if record is not None:
+        for j, r in enumerate(record):
+            _variable_ref(sc, f"record[{j}]", r)
+    record_every = sc.get("record_every", int, 1)
+    if record_every < 1:
+        raise sc.error("record_every", f"expected an integer >= 1, got {record_every}")
+
+    events = _read_events(doc, start, stop)
+    metrics_t = doc.table("metrics")
+    metrics = {k: metrics_t.get(k, str, what="a 'Component.variable' name") for k in metrics_t.data}
+
+    all_refs = [c.dst for c in connections.values()] + [c.src for c in connections.values()]
+    all_refs += list(parameters) + [e.target for e in events]
+    all_refs += [tuple(r.split(".", 1)) for r in record or []]
+    for comp, var in all_refs:
+        if comp not in components:
+            raise ScenarioError(path, f"{comp}.{var}",
+                                f"unknown component {comp!r}; components are {', '.join(components)}")
+    return Scenario(path=path, name=sc.get("name", str, path.stem), description=sc.get("description", str, ""),
+                    system_path=system_path, components=components, init_order=init_order,
+                    connections=list(connections.values()), parameters=parameters, start=start, stop=stop,
+                    step=step, coupling=coupling, seed=sc.get("seed", int, 0), record=record,
+                    record_every=record_every, events=events, metrics=metrics)
+
+
+def _is_multiple(x: float, step: float) -> bool:
+    n = round(x / step)
+    return n >= 1 and abs(n * step - x) <= 1e-9 * max(abs(x), step)
+
+
+def _name_list(t: _Table, k: str) -> list[str] | None:
+    v = t.get(k, list, None, "a list of component names")
+    if v is not None and not all(isinstance(x, str) for x in v):
+        raise t.error(k, "expected a list of component names")
+    return v
+
+
+def _read_components(t: _Table, out: dict[str, ComponentSpec]) -> None:
+    for name in t.data:
+        ct = t.table(name)
+        ct.check_keys({"fmu", "step"})
+        if "fmu" in ct.data:
+            fmu = (t.file.parent / ct.get("fmu", str, what="a path to an .fmu file")).resolve()
+            source = (str(t.file), ct.key("fmu"))
+        elif name in out:
+            fmu, source = out[name].fmu, out[name].source
+        else:
+            raise ct.error("fmu", "missing; expected a path to an .fmu file")
+        step = ct.get("step", float, out[name].step if name in out else None)
+        if step is not None and not step > 0:
+            raise ct.error("step", f"expected a step > 0 s, got {step}")
+        out[name] = ComponentSpec(name, fmu, step, source)
+
+
+def _read_connections(t: _Table, out: dict[tuple[str, str], Connection]) -> None:
+    for dst_text, src_text in t.data.items():
+        dst = _variable_ref(t, dst_text, dst_text)
+        src = _variable_ref(t, dst_text, src_text)
+        out[dst] = Connection(dst, src, (str(t.file), t.key(dst_text)))
+
+
+def _read_parameters(t: _Table, out: dict) -> None:
+    for ref_text, value in t.data.items():
+        ref = _variable_ref(t, ref_text, ref_text)
+        if not isinstance(value, (bool, int, float, str)):
+            raise t.error(ref_text, f"expected a number, true/false or a string, got {value!r}")
+        out[ref] = (value, (str(t.file), t.key(ref_text)))
+
+
+def _read_events(doc: _Table, start: float, stop: float) -> list[Event]:
+    raw = doc.get("events", list, [], "a list of [[events]] tables")
+    events = []
+    for j, e in enumerate(raw):
+        if not isinstance(e, dict):
+            raise doc.error(f"events[{j}]", "expected a table with keys time and set")
+        et = _Table(e, doc.file, f"events[{j}].")
+        et.check_keys({"time", "set"})
+        time = et.get("time", float)
+        if not start <= time < stop:
+            raise et.error("time", f"expected a time in [start, stop) = [{start}, {stop}) s, got {time}")
+        sets = et.table("set")
+        if not sets.data:
+            raise et.error("set", "expected at least one 'Component.variable' = value")
+        for ref_text, value in sets.data.items():
+            ref = _variable_ref(sets, ref_text, ref_text)
+            if not isinstance(value, (bool, int, float, str)):
+                raise sets.error(ref_text, f"expected a number, true/false or a string, got {value!r}")
+            events.append(Event(time, ref, value, (str(doc.file), sets.key(ref_text))))
+    return sorted(events, key=lambda ev: ev.time)

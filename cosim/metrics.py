@@ -1,0 +1,69 @@
+"""Key figures of a run for summary.json, computed from the recorded result.
+
+Signals are found by role; the defaults name the slots of the test-stand
+system and a scenario's [metrics] table can point a role elsewhere, e.g.
+`shoulder_torque = "PLC.M1_meas"`. Roles whose columns were not recorded
+are skipped.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+DEFAULT_SIGNALS = {
+    "shoulder_torque": "Task.M1",
+    "phase": "Task.phase",
+    "support_force": "Cobot.F_sup",
+    "limit_active": "Cobot.limit_active",
+    "elbow_torque": "Muscles.M2",
+    "hand_x": "Arm.x_hand",
+    "hand_z": "Arm.z_hand",
+    "hand_x_ref": "Task.x_hand_ref",
+    "hand_z_ref": "Task.z_hand_ref",
+}
+
+
+def cycle_bounds(phase: np.ndarray) -> list[int]:
+    """Sample indices where a new task cycle starts (the phase wraps from ~1 to ~0)."""
+    return [int(i) + 1 for i in np.flatnonzero(np.diff(phase) < -0.5)]
+
+
+def whole_cycles(result: np.ndarray, phase_column: str | None) -> slice:
+    """The samples spanning whole task cycles (all samples if fewer than two cycle starts)."""
+    if phase_column is None or phase_column not in result.dtype.names:
+        return slice(0, len(result))
+    b = cycle_bounds(result[phase_column])
+    return slice(b[0], b[-1]) if len(b) >= 2 else slice(0, len(result))
+
+
+def scenario_metrics(result: np.ndarray, overrides: dict[str, str] | None = None) -> dict:
+    sig = {**DEFAULT_SIGNALS, **(overrides or {})}
+    have = {role: col for role, col in sig.items() if col in result.dtype.names}
+    out: dict = {"signals": have}
+    if len(result) < 2:
+        return out
+    t = result["time"]
+    cyc = whole_cycles(result, have.get("phase"))
+    if "phase" in have:
+        out["whole_cycles"] = max(0, len(cycle_bounds(result[have["phase"]])) - 1)
+        out["whole_cycles_span_s"] = [float(t[cyc][0]), float(t[cyc][-1])]
+    if "shoulder_torque" in have:
+        m1 = result[have["shoulder_torque"]]
+        out["M1_std_Nm"] = float(np.std(m1[cyc]))
+        out["M1_mean_Nm"] = float(np.mean(m1[cyc]))
+        out["M1_min_Nm"] = float(np.min(m1))
+        out["M1_max_Nm"] = float(np.max(m1))
+    if "elbow_torque" in have:
+        out["M2_rms_Nm"] = float(np.sqrt(np.mean(result[have["elbow_torque"]] ** 2)))
+    if "support_force" in have:
+        f = result[have["support_force"]]
+        out["F_sup_mean_N"] = float(np.mean(f))
+        out["F_sup_max_N"] = float(np.max(f))
+        out["F_sup_impulse_Ns"] = float(np.trapezoid(f, t))
+    if "limit_active" in have:
+        out["limit_active_fraction"] = float(np.mean(result[have["limit_active"]] > 0.5))
+    if all(r in have for r in ("hand_x", "hand_z", "hand_x_ref", "hand_z_ref")):
+        e = np.hypot(result[have["hand_x"]] - result[have["hand_x_ref"]],
+                     result[have["hand_z"]] - result[have["hand_z_ref"]])
+        out["hand_tracking_rms_m"] = float(np.sqrt(np.mean(e ** 2)))
+        out["hand_tracking_max_m"] = float(np.max(e))
+    return out

@@ -1,0 +1,66 @@
+"""Observers: record the exchanged values while the master runs.
+
+The Recorder copies each component's fetched value block (a ctypes array the
+master already filled) into a preallocated table: one row per recorded
+communication point, no per-variable Python work in the loop. Results come
+out as a numpy structured array with a `time` field and `component.variable`
+fields, the layout fmpy uses.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .components import Component
+
+
+class Recorder:
+    def __init__(self, components: dict[str, Component], columns: list[tuple[str, str]], start: float,
+                 step: float, n_steps: int, every: int):
+        self.start, self.step, self.every = start, step, every
+        self.n_rows = n_steps // every + 1
+        self.rows = 0
+        self._blocks = []        # (values ctypes array, numpy table) per fetched block
+        self._where = {}         # (comp, var) -> (table index, column)
+        for cname, comp in components.items():
+            for block in comp.outputs.values():
+                if block.n:
+                    self._where.update({(cname, k): (len(self._blocks), j) for k, j in block.index.items()})
+                    self._blocks.append((block.array, np.empty((self.n_rows, block.n), block.array.dtype)))
+        missing = [c for c in columns if c not in self._where]
+        if missing:
+            raise ValueError(f"not fetched by the master: {missing}")
+        self.columns = columns
+
+    def sample(self) -> None:
+        """Copy the current values into the next row."""
+        r = self.rows
+        for values, table in self._blocks:
+            table[r] = values
+        self.rows = r + 1
+
+    @property
+    def times(self) -> np.ndarray:
+        # exact multiples of the step, as the master steps them
+        return self.start + np.arange(self.rows) * self.every * self.step
+
+    def result(self) -> np.ndarray:
+        """Structured array: `time` then one float64 field per recorded variable."""
+        names = ["time"] + [f"{c}.{v}" for c, v in self.columns]
+        out = np.empty(self.rows, dtype=[(n, np.float64) for n in names])
+        out["time"] = self.times
+        for (c, v), name in zip(self.columns, names[1:]):
+            b, j = self._where[(c, v)]
+            out[name] = self._blocks[b][1][:self.rows, j]
+        return out
+
+
+def write_csv(path: Path, result: np.ndarray) -> None:
+    """Write a result in the layout of fmpy.util.write_csv (quoted header, %.16g),
+    which fmpy.util.read_csv reads back; numpy does the formatting in bulk."""
+    names = result.dtype.names
+    table = np.column_stack([result[n] for n in names]) if len(result) else np.zeros((0, len(names)))
+    with open(path, "w") as f:
+        f.write(",".join(f'"{n}"' for n in names) + "\n")
+        np.savetxt(f, table, delimiter=",", fmt="%.16g")

@@ -1,0 +1,1 @@
+"""Thin pythonfmu adapters over models/: one FMU per test-stand component."""

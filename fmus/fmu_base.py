@@ -1,0 +1,240 @@
+"""Shared base of our pythonfmu adapters: declared ports, fast value access, and a
+model description that passes `fmpy validate`.
+
+An adapter lists its ports (name, causality, start value, SI unit, description)
+and implements `setup()` (build the model from the parameters, at the end of
+initialisation) and `step(t, dt)` (advance and publish outputs). This base
+takes care of what pythonfmu 0.7 leaves out or does slowly:
+
+* units: each Real port carries a `unit` backed by a <UnitDefinitions> entry;
+* ModelStructure/InitialUnknowns: outputs are `initial="calculated"`, so they
+  are listed there (pythonfmu omits the element, which fmpy rejects);
+* value access: values live in one list indexed by value reference, read and
+  written without pythonfmu's per-variable getter closures (several us per
+  call, paid on every communication step);
+* FMI rules: fixed parameters cannot change after initialisation; a tunable
+  parameter's change is handed to `on_tunable_change` before the next step;
+* errors: an exception in setup or step is logged with the instance name and
+  simulation time, then re-raised, which pythonfmu reports as fmi2Fatal.
+"""
+from __future__ import annotations
+
+import math
+import traceback
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import ClassVar, Sequence
+from xml.etree.ElementTree import Element, SubElement
+
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu.enums import Fmi2Status
+from pythonfmu.default_experiment import DefaultExperiment
+
+# SI base-unit exponents of every unit our ports use (FMI 2.0 <BaseUnit>).
+UNITS: dict[str, dict[str, int]] = {
+    "1": {},
+    "s": {"s": 1},
+    "Hz": {"s": -1},
+    "m": {"m": 1},
+    "m/s": {"m": 1, "s": -1},
+    "kg": {"kg": 1},
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "N/s": {"kg": 1, "m": 1, "s": -3},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "N.m/rad": {"kg": 1, "m": 2, "s": -2, "rad": -1},
+    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
+    "N.s/m": {"kg": 1, "s": -1},
+    "Pa": {"kg": 1, "m": -1, "s": -2},
+    "Pa/s": {"kg": 1, "m": -1, "s": -3},
+    "m/s2": {"m": 1, "s": -2},
+    "W": {"kg": 1, "m": 2, "s": -3},
+    "J": {"kg": 1, "m": 2, "s": -2},
+}
+
+_TYPES = {bool: Boolean, int: Integer, float: Real, str: String}
+
+
+@dataclass(frozen=True)
+class Port:
+    name: str
+    causality: str            # "parameter", "input" or "output"
+    start: float | int | bool | str
+    unit: str = ""            # Real ports only; "1" for dimensionless
+    description: str = ""
+    tunable: bool = False     # parameters only: may change between steps
+
+    @property
+    def pytype(self) -> type:
+        return type(self.start)
+
+    def check(self) -> None:
+        if self.pytype not in _TYPES:
+            raise TypeError(f"port {self.name}: start must be bool, int, float or str, got {self.pytype.__name__}")
+        if self.causality not in ("parameter", "input", "output"):
+            raise ValueError(f"port {self.name}: unknown causality {self.causality!r}")
+        if self.pytype is float and self.unit not in UNITS:
+            raise ValueError(f"port {self.name}: unit {self.unit!r} is not in fmu_base.UNITS")
+        if not self.description:
+            raise ValueError(f"port {self.name}: every port needs a description")
+
+
+def parameter(name: str, start, unit: str = "", description: str = "", tunable: bool = False) -> Port:
+    return Port(name, "parameter", start, unit, description, tunable)
+
+
+def input_port(name: str, start, unit: str = "", description: str = "") -> Port:
+    return Port(name, "input", start, unit, description)
+
+
+def output(name: str, unit: str = "", description: str = "", start=0.0) -> Port:
+    return Port(name, "output", start, unit, description)
+
+
+class PortSlave(Fmi2Slave):
+    """pythonfmu slave driven by a declared port list (see module docstring)."""
+
+    ports: ClassVar[Sequence[Port]] = ()
+    default_step: ClassVar[float] = 1e-3
+    author = "exocosim"
+    license = "MIT"
+    version = "0.1.0"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.values: list = [p.start for p in self.ports]
+        self.idx = SimpleNamespace(**{p.name: i for i, p in enumerate(self.ports)})
+        self._fixed = {i for i, p in enumerate(self.ports) if p.causality == "parameter" and not p.tunable}
+        self._tunable = {i for i, p in enumerate(self.ports) if p.causality == "parameter" and p.tunable}
+        self._changed: set[int] = set()
+        self._initialized = False
+        self.time = 0.0
+        self.default_experiment = DefaultExperiment(start_time=0.0, step_size=self.default_step)
+        for i, port in enumerate(self.ports):
+            port.check()
+            causality = Fmi2Causality[port.causality]
+            if port.causality == "parameter":
+                variability = Fmi2Variability.tunable if port.tunable else Fmi2Variability.fixed
+            elif port.pytype is float:
+                variability = Fmi2Variability.continuous
+            else:
+                variability = Fmi2Variability.discrete
+            start = None if port.causality == "output" else port.start
+            self.register_variable(_TYPES[port.pytype](
+                port.name, causality=causality, variability=variability, description=port.description,
+                start=start, getter=(lambda i=i: self.values[i]), setter=(lambda v, i=i: self._set(i, v))))
+
+    # -- value access -----------------------------------------------------------
+    def value(self, name: str):
+        return self.values[getattr(self.idx, name)]
+
+    def publish(self, names_and_values) -> None:
+        """Write outputs: an iterable of (index, value)."""
+        v = self.values
+        for i, x in names_and_values:
+            v[i] = x
+
+    def _set(self, vr: int, value) -> None:
+        if self._initialized:
+            if vr in self._fixed:
+                raise ValueError(f"{self.instance_name}: parameter {self.ports[vr].name} is fixed; "
+                                 "it can only be set before initialisation")
+            if vr in self._tunable:
+                self._changed.add(vr)
+        self.values[vr] = value
+
+    def _set_many(self, vrs, values):
+        if self._initialized and (self._fixed or self._tunable):
+            for vr, x in zip(vrs, values):
+                self._set(vr, x)
+        else:
+            v = self.values
+            for vr, x in zip(vrs, values):
+                v[vr] = x
+
+    def get_real(self, vrs):
+        v = self.values
+        return [v[vr] for vr in vrs]
+
+    get_integer = get_boolean = get_string = get_real
+
+    def set_real(self, vrs, values):
+        self._set_many(vrs, values)
+
+    def set_integer(self, vrs, values):
+        self._set_many(vrs, values)
+
+    def set_boolean(self, vrs, values):
+        self._set_many(vrs, [bool(x) for x in values])
+
+    def set_string(self, vrs, values):
+        self._set_many(vrs, values)
+
+    # -- life cycle ---------------------------------------------------------------
+    def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
+        self.time = start_time
+
+    def exit_initialization_mode(self):
+        self._guarded("initialisation", self.setup)
+        self._initialized = True
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        self.time = current_time
+        if self._changed:
+            changed, self._changed = {self.ports[i].name for i in self._changed}, set()
+            self._guarded("parameter change", self.on_tunable_change, changed)
+        self._guarded("step", self.step, current_time, step_size)
+        self.time = current_time + step_size
+        return True
+
+    def _guarded(self, what: str, f, *args):
+        try:
+            f(*args)
+        except Exception as e:
+            self.log(f"{self.instance_name}: {what} failed at t={self.time:.6f} s: {e}\n"
+                     f"{traceback.format_exc(limit=4)}", Fmi2Status.error)
+            raise
+
+    # -- to implement ---------------------------------------------------------------
+    def setup(self) -> None:
+        """Build the model from the parameter values."""
+
+    def on_tunable_change(self, names: set[str]) -> None:
+        """React to tunable parameters changed since the last step."""
+
+    def step(self, t: float, dt: float) -> None:
+        raise NotImplementedError
+
+    # -- model description ------------------------------------------------------------
+    def to_xml(self, model_options=dict()) -> Element:
+        root = super().to_xml(model_options)
+        by_name = {p.name: p for p in self.ports}
+        used_units = []
+        for sv in root.find("ModelVariables"):
+            port = by_name[sv.get("name")]
+            real = sv.find("Real")
+            if real is not None:
+                real.set("unit", port.unit)
+                if port.unit not in used_units:
+                    used_units.append(port.unit)
+        unit_defs = Element("UnitDefinitions")
+        for name in used_units:
+            unit = SubElement(unit_defs, "Unit", name=name)
+            SubElement(unit, "BaseUnit", **{k: str(v) for k, v in UNITS[name].items()})
+        # schema order: CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories, ...
+        root.insert(list(root).index(root.find("CoSimulation")) + 1, unit_defs)
+        structure = root.find("ModelStructure")
+        outputs = structure.find("Outputs")
+        if outputs is not None:
+            initial = SubElement(structure, "InitialUnknowns")
+            for unknown in outputs:
+                SubElement(initial, "Unknown", index=unknown.get("index"))
+        return root
+
+
+def finite(name: str, value: float) -> float:
+    """Input guard: a clear error instead of a solver blowing up on NaN."""
+    if not math.isfinite(value):
+        raise ValueError(f"input {name} is not finite ({value})")
+    return value

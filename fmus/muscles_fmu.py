@@ -1,0 +1,59 @@
+"""Muscles FMU: biceps/triceps McKibben pair with proportional valves (models.muscles)."""
+from dataclasses import replace
+
+from fmus.fmu_base import PortSlave, finite, input_port, output, parameter
+from models.muscles import BAR, MusclePair, PairOutputs, ProportionalValve, default_biceps, default_triceps
+
+V = ProportionalValve
+
+
+class Muscles(PortSlave):
+    description = ("Antagonistic pair of Festo DMSP-10 fluidic muscles at the elbow: Tondu-Lopez static force, "
+                   "insertion geometry (biceps 50 mm, triceps 25 mm), valve lag and rate limit")
+    ports = (
+        parameter("p_max", V.p_max, "Pa", "highest valve pressure"),
+        parameter("tau_valve", V.tau, "s", "valve pressure lag time constant"),
+        parameter("valve_rate_limit", V.rate_limit, "Pa/s", "valve pressure slew-rate limit"),
+        parameter("force_scale", 1.0, "1", "scales both muscles' force (model mismatch studies)"),
+        parameter("p_biceps_0", 0.0, "Pa", "initial biceps pressure"),
+        parameter("p_triceps_0", 0.0, "Pa", "initial triceps pressure"),
+        input_port("p_set_biceps", 0.0, "Pa", "biceps pressure command (clipped to [0, p_max])"),
+        input_port("p_set_triceps", 0.0, "Pa", "triceps pressure command (clipped to [0, p_max])"),
+        input_port("theta_elbow", 0.0, "rad", "elbow flexion phi2 - phi1"),
+        input_port("dtheta_elbow", 0.0, "rad/s", "elbow flexion rate (recorded; the static force law ignores it)"),
+        output("M2", "N.m", "elbow torque on the forearm, positive = flexion"),
+        output("F_biceps", "N", "biceps tension (>= 0)"),
+        output("F_triceps", "N", "triceps tension (>= 0)"),
+        output("p_biceps", "Pa", "biceps pressure"),
+        output("p_triceps", "Pa", "triceps pressure"),
+        output("eps_biceps", "1", "biceps contraction (L0 - L)/L0"),
+        output("eps_triceps", "1", "triceps contraction (L0 - L)/L0"),
+    )
+
+    def setup(self):
+        v, i = self.values, self.idx
+        if not 0 < v[i.p_max] <= 8 * BAR:
+            raise ValueError(f"p_max = {v[i.p_max]} Pa: must lie in (0, 8e5] Pa (DMSP-10 operating range)")
+        valve = V(tau=v[i.tau_valve], rate_limit=v[i.valve_rate_limit], p_max=v[i.p_max])
+        scale = v[i.force_scale]
+        if not scale > 0:
+            raise ValueError(f"force_scale must be > 0, got {scale}")
+        self.pair = MusclePair(default_biceps(scale), default_triceps(scale),
+                               replace(valve, p=min(v[i.p_biceps_0], valve.p_max)),
+                               replace(valve, p=min(v[i.p_triceps_0], valve.p_max)))
+        self._out = [getattr(i, name) for name in PairOutputs._fields]
+        self._publish(v[i.theta_elbow])
+
+    def _publish(self, theta):
+        o = self.pair.loads(theta, self.pair.valve_biceps.p, self.pair.valve_triceps.p)
+        self.publish(zip(self._out, o))
+        v, i = self.values, self.idx
+        v[i.eps_biceps] = self.pair.biceps.state(theta)[0]
+        v[i.eps_triceps] = self.pair.triceps.state(theta)[0]
+
+    def step(self, t, dt):
+        v, i = self.values, self.idx
+        theta = finite("theta_elbow", v[i.theta_elbow])
+        self.pair.valve_biceps.step(dt, v[i.p_set_biceps])
+        self.pair.valve_triceps.step(dt, v[i.p_set_triceps])
+        self._publish(theta)

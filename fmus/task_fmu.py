@@ -1,0 +1,66 @@
+"""Task FMU: the mock-up's motion control for "pick up a workpiece, mount it overhead" (models.task)."""
+from fmus.fmu_base import PortSlave, finite, input_port, output, parameter
+from models.arm_parameters import ArmParameters
+from models.muscles import default_biceps, default_triceps
+from models.task import OVERHEAD_POSE, TaskController, TaskOutputs, TaskTrajectory, lower_pose
+
+T = TaskController
+
+
+class Task(PortSlave):
+    description = ("Motion control of the mock-up: periodic pick-and-mount-overhead path; shoulder servo "
+                   "(computed-torque feed-forward + PD) -> M1, elbow via inverse muscle model -> pressures")
+    ports = (
+        parameter("mode", 0, "", "0 run the periodic task, 1 hold the lower pose", tunable=True),
+        parameter("period", 6.0, "s", "duration of one task cycle"),
+        parameter("phi1_high", OVERHEAD_POSE[0], "rad", "upper-arm angle of the overhead pose"),
+        parameter("phi2_high", OVERHEAD_POSE[1], "rad", "forearm angle of the overhead pose"),
+        parameter("kp_shoulder", T.kp_shoulder, "N.m/rad", "shoulder servo stiffness"),
+        parameter("kd_shoulder", T.kd_shoulder, "N.m.s/rad", "shoulder servo damping"),
+        parameter("kp_elbow", T.kp_elbow, "N.m/rad", "elbow stiffness of the muscle control"),
+        parameter("kd_elbow", T.kd_elbow, "N.m.s/rad", "elbow damping of the muscle control"),
+        parameter("valve_lead", T.valve_lead, "s", "look-ahead of the elbow feed-forward (valve lag)"),
+        parameter("p_cocontraction", T.p_cocontraction, "Pa", "pressure kept in the antagonist muscle"),
+        parameter("p_max", T.p_max, "Pa", "highest pressure command"),
+        parameter("m_payload_model", 0.0, "kg", "payload assumed by the feed-forward model"),
+        input_port("phi1", 0.0, "rad", "measured upper-arm angle"),
+        input_port("phi2", 0.0, "rad", "measured forearm angle"),
+        input_port("dphi1", 0.0, "rad/s", "measured upper-arm rate"),
+        input_port("dphi2", 0.0, "rad/s", "measured forearm rate"),
+        output("M1", "N.m", "shoulder servo torque command = the torque the stand reads from the motor currents"),
+        output("p_set_biceps", "Pa", "biceps pressure command"),
+        output("p_set_triceps", "Pa", "triceps pressure command"),
+        output("x_hand_ref", "m", "reference hand position, x"),
+        output("z_hand_ref", "m", "reference hand position, z"),
+        output("phase", "1", "task cycle phase in [0, 1): hold low, lift, hold overhead, lower"),
+        output("phi1_ref", "rad", "reference upper-arm angle"),
+        output("phi2_ref", "rad", "reference forearm angle"),
+        output("M2_des", "N.m", "elbow torque the muscles are asked for"),
+    )
+
+    def setup(self):
+        v, i = self.values, self.idx
+        arm = ArmParameters(m_payload=v[i.m_payload_model])
+        trajectory = TaskTrajectory(lower_pose(arm), (v[i.phi1_high], v[i.phi2_high]), v[i.period])
+        self.control = TaskController(
+            arm=arm, trajectory=trajectory, kp_shoulder=v[i.kp_shoulder], kd_shoulder=v[i.kd_shoulder],
+            kp_elbow=v[i.kp_elbow], kd_elbow=v[i.kd_elbow], valve_lead=v[i.valve_lead],
+            p_cocontraction=v[i.p_cocontraction], p_max=v[i.p_max],
+            biceps=default_biceps(), triceps=default_triceps(), hold=self._hold())
+        self._out = [getattr(i, name) for name in TaskOutputs._fields]
+        self._in = (i.phi1, i.phi2, i.dphi1, i.dphi2)
+        self.publish(zip(self._out, self.control.step(self.time, *[v[k] for k in self._in])))
+
+    def _hold(self) -> bool:
+        m = self.value("mode")
+        if m not in (0, 1):
+            raise ValueError(f"mode = {m}: expected 0 (task) or 1 (hold)")
+        return m == 1
+
+    def on_tunable_change(self, names):
+        self.control.hold = self._hold()
+
+    def step(self, t, dt):
+        v = self.values
+        y = [finite(self.ports[k].name, v[k]) for k in self._in]
+        self.publish(zip(self._out, self.control.step(t, *y)))

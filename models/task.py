@@ -1,0 +1,133 @@
+"""The mock-up's own motion control for the task "pick up a workpiece, mount it overhead".
+
+Reference: a periodic joint-space path between the lower pose (the static pose
+held by M1 = -1.2 N*m, M2 = 2.3 N*m, paper Sect. 8) and an overhead pose with
+the hand above the shoulder. Each cycle: hold low (pick), lift, hold overhead
+(mount), lower; transitions are minimum-jerk (quintic) so that reference
+velocity and acceleration are continuous.
+
+Control: the shoulder servo applies computed-torque feed-forward from the
+nominal arm model plus PD feedback -> M1 (what the stand reads from the motor
+currents). The elbow is driven by the muscles: a desired elbow torque
+(feed-forward, evaluated `valve_lead` ahead to compensate the valve lag, plus
+PD on the elbow flexion) is turned into pressure commands by the inverse
+static muscle model with co-contraction.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+from . import kinematics as kin
+from .arm_parameters import ArmParameters
+from .arm_reference import inverse_dynamics, static_pose
+from .muscles import BAR, Muscle, default_biceps, default_triceps, pressures_for_torque
+
+M1_LOW = -1.2   # N*m, paper Sect. 8: the lower hand position of the task
+M2_LOW = 2.3    # N*m
+OVERHEAD_POSE = (2.6, 3.5)   # rad: upper arm 149 deg forward-up, forearm past vertical; hand ~0.54 m above the shoulder
+
+
+def lower_pose(p: ArmParameters = ArmParameters()) -> tuple[float, float]:
+    q = static_pose(M1_LOW, M2_LOW, p, guess=(-0.2, 0.4))
+    return float(q[0]), float(q[1])
+
+
+# fractions of the period: hold low, lift, hold overhead, lower
+SEGMENTS = (1 / 6, 1 / 3, 1 / 6, 1 / 3)
+
+
+def _min_jerk(s: float) -> tuple[float, float, float]:
+    """Quintic 0->1 on s in [0, 1]: value, d/ds, d2/ds2."""
+    s2, s3 = s * s, s * s * s
+    return (10 * s3 - 15 * s3 * s + 6 * s3 * s2,
+            30 * s2 - 60 * s3 + 30 * s2 * s2,
+            60 * s - 180 * s2 + 120 * s3)
+
+
+class Reference(NamedTuple):
+    q: tuple[float, float]
+    dq: tuple[float, float]
+    ddq: tuple[float, float]
+    phase: float
+
+
+@dataclass
+class TaskTrajectory:
+    q_low: tuple[float, float]
+    q_high: tuple[float, float] = OVERHEAD_POSE
+    period: float = 6.0
+
+    def __post_init__(self):
+        if not self.period > 0:
+            raise ValueError(f"period must be > 0 s, got {self.period}")
+
+    def at(self, t: float) -> Reference:
+        phase = (t / self.period) % 1.0
+        b0, b1, b2 = SEGMENTS[0], SEGMENTS[0] + SEGMENTS[1], SEGMENTS[0] + SEGMENTS[1] + SEGMENTS[2]
+        if phase < b0:
+            start, end, s, dur = self.q_low, self.q_low, 0.0, 1.0
+        elif phase < b1:
+            start, end, s, dur = self.q_low, self.q_high, (phase - b0) / SEGMENTS[1], SEGMENTS[1]
+        elif phase < b2:
+            start, end, s, dur = self.q_high, self.q_high, 0.0, 1.0
+        else:
+            start, end, s, dur = self.q_high, self.q_low, (phase - b2) / SEGMENTS[3], SEGMENTS[3]
+        f, df, ddf = _min_jerk(s)
+        T = dur * self.period
+        q = tuple(a + (b - a) * f for a, b in zip(start, end))
+        dq = tuple((b - a) * df / T for a, b in zip(start, end))
+        ddq = tuple((b - a) * ddf / T ** 2 for a, b in zip(start, end))
+        return Reference(q, dq, ddq, phase)
+
+
+class TaskOutputs(NamedTuple):
+    M1: float
+    p_set_biceps: float
+    p_set_triceps: float
+    x_hand_ref: float
+    z_hand_ref: float
+    phase: float
+    phi1_ref: float
+    phi2_ref: float
+    M2_des: float
+
+
+@dataclass
+class TaskController:
+    arm: ArmParameters = field(default_factory=ArmParameters)      # nominal model used for feed-forward
+    trajectory: TaskTrajectory | None = None
+    kp_shoulder: float = 150.0     # N*m/rad
+    kd_shoulder: float = 12.0      # N*m*s/rad
+    kp_elbow: float = 20.0         # N*m/rad
+    kd_elbow: float = 1.5          # N*m*s/rad
+    valve_lead: float = 0.04       # s, feed-forward look-ahead for the valve lag
+    p_cocontraction: float = 1.0 * BAR
+    p_max: float = 6.0 * BAR
+    biceps: Muscle = field(default_factory=default_biceps)
+    triceps: Muscle = field(default_factory=default_triceps)
+    hold: bool = False             # hold the lower pose instead of running the task
+
+    def __post_init__(self):
+        if self.trajectory is None:
+            self.trajectory = TaskTrajectory(lower_pose(self.arm))
+
+    def reference(self, t: float) -> Reference:
+        if self.hold:
+            return Reference(self.trajectory.q_low, (0.0, 0.0), (0.0, 0.0), 0.0)
+        return self.trajectory.at(t)
+
+    def step(self, t: float, phi1: float, phi2: float, dphi1: float, dphi2: float) -> TaskOutputs:
+        p = self.arm
+        ref = self.reference(t)
+        M1_ff, _ = inverse_dynamics(ref.q, ref.dq, ref.ddq, p)
+        M1 = M1_ff + self.kp_shoulder * (ref.q[0] - phi1) + self.kd_shoulder * (ref.dq[0] - dphi1)
+        ahead = self.reference(t + self.valve_lead)
+        _, M2_ff = inverse_dynamics(ahead.q, ahead.dq, ahead.ddq, p)
+        theta, dtheta = phi2 - phi1, dphi2 - dphi1
+        M2_des = (M2_ff + self.kp_elbow * ((ref.q[1] - ref.q[0]) - theta)
+                  + self.kd_elbow * ((ref.dq[1] - ref.dq[0]) - dtheta))
+        p_b, p_t = pressures_for_torque(M2_des, theta, self.biceps, self.triceps, self.p_cocontraction, self.p_max)
+        pts = kin.forward(ref.q[0], ref.q[1], p.l1, p.l2)
+        return TaskOutputs(M1, p_b, p_t, pts.x_hand, pts.z_hand, ref.phase, ref.q[0], ref.q[1], M2_des)
