@@ -7,6 +7,7 @@ directory), with a one-line message and no traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -75,5 +76,15 @@ def main(argv=None) -> int:
         return 2
 
 
+def entry() -> None:
+    """Console-script entry. Ends the process without interpreter finalisation:
+    pythonfmu's embedded-interpreter bookkeeping can corrupt the heap at shutdown
+    (PythonFMU issue #228) after all results are safely written."""
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -1,8 +1,10 @@
 """One FMI 2.0 co-simulation FMU in the master: loading, life cycle, fast I/O.
 
-The hot path (set inputs, doStep, get outputs) goes through fmpy's FMU2Slave
-function wrappers with ctypes arrays allocated once, so a step costs no Python
-allocation. The FMU's log messages are kept (the last `LOG_KEEP`) so that an
+fmpy's FMU2Slave loads the binary and runs the life cycle. The hot path (set
+inputs, doStep, get outputs) calls the ctypes functions FMU2Slave loaded
+directly, with arrays allocated once: fmpy's per-call Python wrapper costs
+about 2.5 us, more than a small FMU's whole step. We check the status codes
+ourselves. The FMU's log messages are kept (the last `LOG_KEEP`) so that an
 error can be reported with what the FMU said.
 """
 from __future__ import annotations
@@ -26,6 +28,21 @@ from fmpy.fmi1 import calloc, free
 LOG_KEEP = 50
 STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
 C_TYPES = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}
+
+# fmpy's native logger proxy (it formats the FMU's printf-style messages) keeps a
+# single Python logger for the whole process, so every FMU logs through one
+# dispatcher that files messages by instance name.
+_LOGS: dict[str, collections.deque] = {}
+
+
+def _dispatch_log(component, instance_name, status, category, message):
+    label = STATUS[status] if 0 <= status < len(STATUS) else str(status)
+    name = instance_name.decode("utf-8", "replace") if instance_name else "?"
+    text = message.decode("utf-8", "replace").rstrip() if message else ""
+    _LOGS.setdefault(name, collections.deque(maxlen=LOG_KEEP)).append(f"[{label}] {text}")
+
+
+_LOGGER = fmi2CallbackLoggerTYPE(_dispatch_log)   # module level: must outlive every FMU
 
 
 class FMUError(Exception):
@@ -84,7 +101,6 @@ class Component:
     def __init__(self, name: str, fmu_path: Path):
         self.name = name
         self.path = Path(fmu_path)
-        self.log: collections.deque[str] = collections.deque(maxlen=LOG_KEEP)
         self.md = read_model_description(str(self.path), validate=False)
         if self.md.fmiVersion != "2.0":
             raise ValueError(f"{self.path}: FMI version {self.md.fmiVersion}; only FMI 2.0 is supported")
@@ -105,8 +121,9 @@ class Component:
         extract(str(self.path), self._unzipdir)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzipdir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+        _LOGS[self.name] = collections.deque(maxlen=LOG_KEEP)
         self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._logger)
+        self._callbacks.logger = _LOGGER
         self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         try:
@@ -117,9 +134,10 @@ class Component:
         self.call("fmi2Instantiate", self.fmu.instantiate, callbacks=self._callbacks, loggingOn=True)
         self.instantiated = True
 
-    def _logger(self, component, instance_name, status, category, message):
-        label = STATUS[status] if 0 <= status < len(STATUS) else str(status)
-        self.log.append(f"[{label}] {message.decode('utf-8', 'replace').rstrip()}")
+    @property
+    def log(self) -> collections.deque:
+        """The FMU's last LOG_KEEP log messages."""
+        return _LOGS.setdefault(self.name, collections.deque(maxlen=LOG_KEEP))
 
     def call(self, what: str, f, *args, time: float | None = None, **kwargs):
         """Run an FMI call; turn a failure into FMUError with the FMU's log."""
@@ -155,19 +173,20 @@ class Component:
                   "Boolean": self.fmu.getBoolean, "String": self.fmu.getString}[v.type]
         return self.call(f"fmi2Get{v.type}({name})", getter, [v.vr])[0]
 
-    def terminate_and_free(self, terminate: bool = True) -> None:
-        """Best effort: after a fatal error only freeing is allowed, and it may fail too."""
-        if self.fmu is not None and self.instantiated:
+    def terminate_and_free(self, fatal: bool = False) -> None:
+        """Best effort clean-up. After fmi2Fatal the instance is left allocated: FMI
+        allows freeing it, but pythonfmu has already released its Python objects then
+        and frees them twice (a crash at interpreter exit)."""
+        if self.fmu is not None and self.instantiated and not fatal:
             try:
-                if terminate:
-                    self.fmu.terminate()
+                self.fmu.terminate()
             except Exception:
                 pass
             try:
                 self.fmu.freeInstance()
             except Exception:
                 pass
-            self.instantiated = False
+        self.instantiated = False
         if self._unzipdir:
             shutil.rmtree(self._unzipdir, ignore_errors=True)
             self._unzipdir = None
@@ -184,29 +203,30 @@ class Component:
             return blocks
 
         self.inputs, self.outputs = group(inputs), group(outputs)
-        f = self.fmu
-        c = f.component
-        self._setters = [(getattr(f, f"fmi2Set{t}"), c, b.vr, b.n, b.values, t) for t, b in self.inputs.items()]
-        self._getters = [(getattr(f, f"fmi2Get{t}"), c, b.vr, b.n, b.values, t) for t, b in self.outputs.items()]
-        self._do_step = f.fmi2DoStep
+        raw = self.fmu._functions   # ctypes functions by FMI name (fmpy 0.3)
+        c = self.fmu.component
+        self._setters = [(raw[f"fmi2Set{t}"], c, b.vr, b.n, b.values, t) for t, b in self.inputs.items()]
+        self._getters = [(raw[f"fmi2Get{t}"], c, b.vr, b.n, b.values, t) for t, b in self.outputs.items()]
+        self._raw_do_step = raw["fmi2DoStep"]
+        self._c = c
+
+    def _failed(self, call: str, status: int, time: float) -> FMUError:
+        return FMUError(self.name, time, call, STATUS[status] if 0 <= status < len(STATUS) else str(status),
+                        list(self.log))
 
     def push_inputs(self, time: float) -> None:
         for fn, c, vr, n, values, t in self._setters:
-            try:
-                fn(c, vr, n, values)
-            except FMICallException as e:
-                raise FMUError(self.name, time, f"fmi2Set{t}", STATUS[e.status], list(self.log)) from None
+            status = fn(c, vr, n, values)
+            if status > 1:
+                raise self._failed(f"fmi2Set{t}", status, time)
 
     def do_step(self, time: float, step: float) -> None:
-        try:
-            self._do_step(self.fmu.component, time, step, 1)
-        except FMICallException as e:
-            raise FMUError(self.name, time, "fmi2DoStep", STATUS[e.status] if e.status < 6 else str(e.status),
-                           list(self.log)) from None
+        status = self._raw_do_step(self._c, time, step, 1)
+        if status > 1:
+            raise self._failed("fmi2DoStep", status, time)
 
     def pull_outputs(self, time: float) -> None:
         for fn, c, vr, n, values, t in self._getters:
-            try:
-                fn(c, vr, n, values)
-            except FMICallException as e:
-                raise FMUError(self.name, time, f"fmi2Get{t}", STATUS[e.status], list(self.log)) from None
+            status = fn(c, vr, n, values)
+            if status > 1:
+                raise self._failed(f"fmi2Get{t}", status, time)

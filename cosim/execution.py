@@ -171,9 +171,9 @@ class Master:
         return [tuple((self.components[name], self._copies[name], k * self.sc.step)
                       for name, k in multiples.items() if r % k == 0) for r in range(period)]
 
-    def close(self, after_fatal: bool = False) -> None:
-        for c in self.components.values():
-            c.terminate_and_free(terminate=not after_fatal)
+    def close(self, fatal_component: str | None = None) -> None:
+        for name, c in self.components.items():
+            c.terminate_and_free(fatal=(name == fatal_component))
 
 
 def _copy_list(links) -> list[tuple]:

@@ -57,10 +57,11 @@ class Recorder:
 
 
 def write_csv(path: Path, result: np.ndarray) -> None:
-    """Write a result in the layout of fmpy.util.write_csv (quoted header, %.16g),
-    which fmpy.util.read_csv reads back; numpy does the formatting in bulk."""
+    """Write a result in the layout of fmpy.util.write_csv (quoted header), which
+    fmpy.util.read_csv reads back; %.17g so that doubles round-trip exactly, and
+    numpy does the formatting in bulk."""
     names = result.dtype.names
     table = np.column_stack([result[n] for n in names]) if len(result) else np.zeros((0, len(names)))
     with open(path, "w") as f:
         f.write(",".join(f'"{n}"' for n in names) + "\n")
-        np.savetxt(f, table, delimiter=",", fmt="%.16g")
+        np.savetxt(f, table, delimiter=",", fmt="%.17g")

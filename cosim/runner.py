@@ -46,7 +46,8 @@ def run_scenario(scenario_path, out: Path | None, force: bool = False, progress=
         else:
             outcome, recorder = master.run(progress=progress)
     finally:
-        master.close(after_fatal=bool(outcome and outcome.error and outcome.error.status == "fatal"))
+        err = outcome.error if outcome else None
+        master.close(fatal_component=err.component if err and err.status == "fatal" else None)
     result = recorder.result() if recorder is not None else None
     summary = make_summary(scenario, master, outcome, result)
     if out is not None:

@@ -1,5 +1,5 @@
 """Arm FMU: the Exudyn shoulder-arm double pendulum (models.arm_exudyn)."""
-from fmus.fmu_base import PortSlave, finite, input_port, output, parameter
+from fmus.fmu_base import PortSlave, input_port, output, parameter
 from models.arm_exudyn import ArmOutputs, ExudynArm
 from models.arm_parameters import ArmParameters
 
@@ -62,8 +62,5 @@ class Arm(PortSlave):
         self.arm.set_payload(self.value("m_payload"))
 
     def step(self, t, dt):
-        v = self.values
-        u = [v[k] for k in self._in]
-        for name, x in zip(("M1", "M2", "F_sup_x", "F_sup_z"), u):
-            finite(name, x)
-        self.publish(zip(self._out, self.arm.step(dt, *u)))
+        v, (a, b, c, d) = self.values, self._in
+        self.publish(zip(self._out, self.arm.step(dt, v[a], v[b], v[c], v[d])))   # the model checks finiteness

@@ -107,6 +107,7 @@ class PortSlave(Fmi2Slave):
         self.idx = SimpleNamespace(**{p.name: i for i, p in enumerate(self.ports)})
         self._fixed = {i for i, p in enumerate(self.ports) if p.causality == "parameter" and not p.tunable}
         self._tunable = {i for i, p in enumerate(self.ports) if p.causality == "parameter" and p.tunable}
+        self._parameters = frozenset(self._fixed | self._tunable)
         self._changed: set[int] = set()
         self._initialized = False
         self.time = 0.0
@@ -145,10 +146,10 @@ class PortSlave(Fmi2Slave):
         self.values[vr] = value
 
     def _set_many(self, vrs, values):
-        if self._initialized and (self._fixed or self._tunable):
+        if self._initialized and not self._parameters.isdisjoint(vrs):
             for vr, x in zip(vrs, values):
                 self._set(vr, x)
-        else:
+        else:   # the per-step path: inputs only
             v = self.values
             for vr, x in zip(vrs, values):
                 v[vr] = x

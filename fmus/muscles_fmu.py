@@ -45,11 +45,7 @@ class Muscles(PortSlave):
         self._publish(v[i.theta_elbow])
 
     def _publish(self, theta):
-        o = self.pair.loads(theta, self.pair.valve_biceps.p, self.pair.valve_triceps.p)
-        self.publish(zip(self._out, o))
-        v, i = self.values, self.idx
-        v[i.eps_biceps] = self.pair.biceps.state(theta)[0]
-        v[i.eps_triceps] = self.pair.triceps.state(theta)[0]
+        self.publish(zip(self._out, self.pair.loads(theta, self.pair.valve_biceps.p, self.pair.valve_triceps.p)))
 
     def step(self, t, dt):
         v, i = self.values, self.idx

@@ -1,4 +1,6 @@
 """Task FMU: the mock-up's motion control for "pick up a workpiece, mount it overhead" (models.task)."""
+import math
+
 from fmus.fmu_base import PortSlave, finite, input_port, output, parameter
 from models.arm_parameters import ArmParameters
 from models.muscles import default_biceps, default_triceps
@@ -61,6 +63,9 @@ class Task(PortSlave):
         self.control.hold = self._hold()
 
     def step(self, t, dt):
-        v = self.values
-        y = [finite(self.ports[k].name, v[k]) for k in self._in]
+        v, (a, b, c, d) = self.values, self._in
+        y = v[a], v[b], v[c], v[d]
+        if not math.isfinite(sum(y)):
+            for k in self._in:
+                finite(self.ports[k].name, v[k])
         self.publish(zip(self._out, self.control.step(t, *y)))

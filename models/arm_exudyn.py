@@ -121,10 +121,10 @@ class ExudynArm:
         ti.newton.relativeTolerance = newton_tolerance
         ti.newton.absoluteTolerance = newton_tolerance * 1e-2
         ti.reuseConstantMassMatrix = False               # the payload may change during a run
-        s.solutionSettings.writeSolutionToFile = False
-        s.solutionSettings.writeInitialValues = False
-        s.displayComputationTime = False
-        s.displayStatistics = False
+        s.solution.file.write = False
+        s.solution.file.writeInitialValues = False
+        s.show.computationTime = False
+        s.show.statistics = False
         self.solver = exu.MainSolverImplicitSecondOrder()
         self.solver.InitializeSolver(mbs, s)
         self._sd = mbs.systemData
@@ -134,16 +134,17 @@ class ExudynArm:
         if not m_payload >= 0.0:
             raise ValueError(f"m_payload must be >= 0, got {m_payload}")
         self.p = self.p.with_(m_payload=m_payload)
-        self.mbs.SetObjectParameter(self._body2, "physicsMass", self.p.m_hand)
+        self.mbs.SetObjectParameter(self._body2, "mass", self.p.m_hand)
 
     # -- stepping ---------------------------------------------------------------
     def step(self, dt: float, M1: float, M2: float, F_sup_x: float, F_sup_z: float) -> ArmOutputs:
         """Advance by dt (any size: sub-steps of at most h_max) with inputs held constant."""
         if not dt > 0.0:
             raise ValueError(f"step size must be > 0, got {dt}")
-        for name, value in (("M1", M1), ("M2", M2), ("F_sup_x", F_sup_x), ("F_sup_z", F_sup_z)):
-            if not math.isfinite(value):
-                raise ValueError(f"input {name} is not finite ({value}) at t={self.t:.6f} s")
+        if not math.isfinite(M1 + M2 + F_sup_x + F_sup_z):   # one test on the hot path; details on failure
+            bad = [n for n, x in zip(("M1", "M2", "F_sup_x", "F_sup_z"), (M1, M2, F_sup_x, F_sup_z))
+                   if not math.isfinite(x)]
+            raise ValueError(f"input {', '.join(bad)} not finite at t={self.t:.6f} s")
         p = self.p
         if (M1, M2, F_sup_x, F_sup_z) != self._inputs:
             self._reconcile_start_acceleration(M1, M2, F_sup_x, F_sup_z)
@@ -155,6 +156,8 @@ class ExudynArm:
         f1 = (M1 - M2) / p.l1
         ka = p.a_contact / p.l1
         for k in range(n_sub):
+            if k > 0:
+                self._read_state()
             # torque normals at the predicted mid-step angles (see module docstring)
             a1 = self._phi[0] + 0.5 * h * self._rates[0]
             a2 = self._phi[1] + 0.5 * h * self._rates[1]
@@ -167,8 +170,6 @@ class ExudynArm:
             if not self.solver.SolveSteps(self.mbs, self.settings):
                 raise RuntimeError(f"Exudyn solver failed between t={self.t + k * h:.6f} s and "
                                    f"{self.t + (k + 1) * h:.6f} s: {self.solver.GetErrorString()}")
-            if k < n_sub - 1:
-                self._update_angles()
         self.t = t_end
         self._inputs = (M1, M2, F_sup_x, F_sup_z)
         self.outputs = self._compute_outputs()
@@ -176,14 +177,14 @@ class ExudynArm:
 
     def _reconcile_start_acceleration(self, M1, M2, F_sup_x, F_sup_z):
         """Make the stored start-of-step acceleration consistent with the new inputs."""
-        p, o = self.p, self.outputs
+        p, (phi1, phi2) = self.p, self._phi
         M1o, M2o, Fxo, Fzo = self._inputs
-        c1, s1, c2, s2 = math.cos(o.phi1), math.sin(o.phi1), math.cos(o.phi2), math.sin(o.phi2)
+        c1, s1, c2, s2 = math.cos(phi1), math.sin(phi1), math.cos(phi2), math.sin(phi2)
         dQ1 = (M1 - M1o) - (M2 - M2o) + p.a_contact * (c1 * (F_sup_x - Fxo) + s1 * (F_sup_z - Fzo))
         dQ2 = M2 - M2o
         mh = p.m_hand
         m11 = (p.m1 + mh) * p.l1 ** 2
-        m12 = mh * p.l1 * p.l2 * math.cos(o.phi1 - o.phi2)
+        m12 = mh * p.l1 * p.l2 * math.cos(phi1 - phi2)
         m22 = mh * p.l2 ** 2
         det = m11 * m22 - m12 * m12
         dd1 = (m22 * dQ1 - m12 * dQ2) / det
@@ -195,32 +196,24 @@ class ExudynArm:
         a[3] += p.l1 * dd1 * s1 + p.l2 * dd2 * s2
         self._sd.SetODE2Coordinates_tt(a)
 
-    def _update_angles(self):
-        q = self._sd.GetODE2Coordinates()
-        v = self._sd.GetODE2Coordinates_t()
-        p = self.p
-        xe, ze = self._ref[0] + q[0], self._ref[1] + q[1]
-        xh, zh = self._ref[2] + q[2], self._ref[3] + q[3]
+    def _read_state(self):
+        """Positions (xe, ze, xh, zh) and velocities from Exudyn; updates the continuous angles and rates."""
+        q = self._sd.GetODE2Coordinates().tolist()
+        v = self._sd.GetODE2Coordinates_t().tolist()
+        r = self._ref
+        xe, ze, xh, zh = r[0] + q[0], r[1] + q[1], r[2] + q[2], r[3] + q[3]
         phi1 = kin.unwrap(kin.segment_angle(xe, ze), self._phi[0])
         phi2 = kin.unwrap(kin.segment_angle(xh - xe, zh - ze), self._phi[1])
-        w1 = (v[0] * math.cos(phi1) + v[1] * math.sin(phi1)) / p.l1
-        w2 = ((v[2] - v[0]) * math.cos(phi2) + (v[3] - v[1]) * math.sin(phi2)) / p.l2
+        w1 = (v[0] * math.cos(phi1) + v[1] * math.sin(phi1)) / self.p.l1
+        w2 = ((v[2] - v[0]) * math.cos(phi2) + (v[3] - v[1]) * math.sin(phi2)) / self.p.l2
         self._phi, self._rates = (phi1, phi2), (w1, w2)
+        return (xe, ze, xh, zh), v
 
     def _compute_outputs(self) -> ArmOutputs:
         p = self.p
-        sd = self._sd
-        q = sd.GetODE2Coordinates().tolist()
-        v = sd.GetODE2Coordinates_t().tolist()
-        acc = sd.GetODE2Coordinates_tt().tolist()
-        xe, ze = self._ref[0] + q[0], self._ref[1] + q[1]
-        xh, zh = self._ref[2] + q[2], self._ref[3] + q[3]
-        phi1 = kin.unwrap(kin.segment_angle(xe, ze), self._phi[0])
-        phi2 = kin.unwrap(kin.segment_angle(xh - xe, zh - ze), self._phi[1])
-        c1, s1, c2, s2 = math.cos(phi1), math.sin(phi1), math.cos(phi2), math.sin(phi2)
-        w1 = (v[0] * c1 + v[1] * s1) / p.l1
-        w2 = ((v[2] - v[0]) * c2 + (v[3] - v[1]) * s2) / p.l2
-        self._phi, self._rates = (phi1, phi2), (w1, w2)
+        (xe, ze, xh, zh), v = self._read_state()
+        (phi1, phi2), (w1, w2) = self._phi, self._rates
+        acc = self._sd.GetODE2Coordinates_tt().tolist()
         xc, zc, vxc, vzc = kin.point_on_upper_arm(phi1, w1, p.a_contact)
         # Bearing force on the arm from Newton's law for the whole arm: the torques
         # are internal or pure couples, so only gravity and support are external.

@@ -164,6 +164,8 @@ class PairOutputs(NamedTuple):
     F_triceps: float
     p_biceps: float
     p_triceps: float
+    eps_biceps: float
+    eps_triceps: float
 
 
 @dataclass
@@ -180,7 +182,7 @@ class MusclePair:
         eps_t, dLt = self.triceps.state(theta)
         F_b = self.biceps.law.force(p_b, eps_b)
         F_t = self.triceps.law.force(p_t, eps_t)
-        return PairOutputs(-F_b * dLb - F_t * dLt, F_b, F_t, p_b, p_t)
+        return PairOutputs(-F_b * dLb - F_t * dLt, F_b, F_t, p_b, p_t, eps_b, eps_t)
 
     def step(self, dt: float, p_set_biceps: float, p_set_triceps: float, theta: float) -> PairOutputs:
         p_b = self.valve_biceps.step(dt, p_set_biceps)

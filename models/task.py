@@ -36,6 +36,7 @@ def lower_pose(p: ArmParameters = ArmParameters()) -> tuple[float, float]:
 
 # fractions of the period: hold low, lift, hold overhead, lower
 SEGMENTS = (1 / 6, 1 / 3, 1 / 6, 1 / 3)
+_BOUNDS = (SEGMENTS[0], SEGMENTS[0] + SEGMENTS[1], SEGMENTS[0] + SEGMENTS[1] + SEGMENTS[2])
 
 
 def _min_jerk(s: float) -> tuple[float, float, float]:
@@ -65,21 +66,20 @@ class TaskTrajectory:
 
     def at(self, t: float) -> Reference:
         phase = (t / self.period) % 1.0
-        b0, b1, b2 = SEGMENTS[0], SEGMENTS[0] + SEGMENTS[1], SEGMENTS[0] + SEGMENTS[1] + SEGMENTS[2]
+        b0, b1, b2 = _BOUNDS
         if phase < b0:
-            start, end, s, dur = self.q_low, self.q_low, 0.0, 1.0
-        elif phase < b1:
+            return Reference(self.q_low, (0.0, 0.0), (0.0, 0.0), phase)
+        if b1 <= phase < b2:
+            return Reference(self.q_high, (0.0, 0.0), (0.0, 0.0), phase)
+        if phase < b1:
             start, end, s, dur = self.q_low, self.q_high, (phase - b0) / SEGMENTS[1], SEGMENTS[1]
-        elif phase < b2:
-            start, end, s, dur = self.q_high, self.q_high, 0.0, 1.0
         else:
             start, end, s, dur = self.q_high, self.q_low, (phase - b2) / SEGMENTS[3], SEGMENTS[3]
         f, df, ddf = _min_jerk(s)
         T = dur * self.period
-        q = tuple(a + (b - a) * f for a, b in zip(start, end))
-        dq = tuple((b - a) * df / T for a, b in zip(start, end))
-        ddq = tuple((b - a) * ddf / T ** 2 for a, b in zip(start, end))
-        return Reference(q, dq, ddq, phase)
+        d1, d2 = end[0] - start[0], end[1] - start[1]
+        return Reference((start[0] + d1 * f, start[1] + d2 * f), (d1 * df / T, d2 * df / T),
+                         (d1 * ddf / T ** 2, d2 * ddf / T ** 2), phase)
 
 
 class TaskOutputs(NamedTuple):

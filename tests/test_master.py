@@ -1,0 +1,198 @@
+"""The master with small FMUs built in the tests: coupling order, multi-rate timing,
+errors, interface checks and bad scenario files."""
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy.util import read_csv
+from scipy.linalg import expm
+
+from conftest import ROOT, write_toml
+from cosim.config import ScenarioError, load_scenario
+from cosim.runner import run_scenario
+
+LINEAR = """
+[scenario]
+stop = 2.0
+step = {h}
+coupling = "{coupling}"
+record = ["A.y", "B.y"]
+[components]
+A = {{ fmu = "{fmus}/LinearFirstOrder.fmu" }}
+B = {{ fmu = "{fmus}/LinearFirstOrder.fmu" }}
+[connections]
+"A.u" = "B.y"
+"B.u" = "A.y"
+[parameters]
+"A.a" = 1.0
+"A.b" = 1.0
+"A.x0" = 1.0
+"B.a" = 2.0
+"B.b" = -1.0
+"B.x0" = 0.0
+"""
+
+
+def coupled_error(tmp_path, test_fmus, h, coupling):
+    sc = write_toml(tmp_path / f"lin_{coupling}_{h}.toml", LINEAR.format(h=h, coupling=coupling, fmus=test_fmus))
+    summary, res = run_scenario(sc, None)
+    assert summary["complete"]
+    # monolithic: x' = [[-1, 1], [-1, -2]] x, exact
+    A = np.array([[-1.0, 1.0], [-1.0, -2.0]])
+    exact = np.array([expm(A * t) @ [1.0, 0.0] for t in res["time"]])
+    return np.max(np.abs(np.c_[res["A.y"], res["B.y"]] - exact))
+
+
+@pytest.mark.parametrize("coupling", ["jacobi", "gauss-seidel"])
+def test_coupled_linear_fmus_converge_at_first_order(tmp_path, test_fmus, coupling):
+    """Each FMU integrates exactly; the only error is the zero-order-hold coupling, O(h).
+    Observed order within 0.85..1.15 over three halvings."""
+    hs = [0.02, 0.01, 0.005, 0.0025]
+    errs = [coupled_error(tmp_path, test_fmus, h, coupling) for h in hs]
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all((orders > 0.85) & (orders < 1.15)), (errs, orders)
+    assert errs[-1] < 5e-3
+
+
+def test_gauss_seidel_beats_jacobi(tmp_path, test_fmus):
+    assert coupled_error(tmp_path, test_fmus, 0.01, "gauss-seidel") < coupled_error(tmp_path, test_fmus, 0.01, "jacobi")
+
+
+def test_multirate_steps_hit_the_right_times(tmp_path, test_fmus):
+    sc = write_toml(tmp_path / "clocks.toml", f"""
+[scenario]
+stop = 0.07
+step = 0.001
+[components]
+Fast = {{ fmu = "{test_fmus}/StepClock.fmu" }}
+Slow = {{ fmu = "{test_fmus}/StepClock.fmu", step = 0.010 }}
+Odd  = {{ fmu = "{test_fmus}/StepClock.fmu", step = 0.007 }}
+""")
+    summary, res = run_scenario(sc, None)
+    assert summary["complete"] and len(res) == 71
+    r = np.arange(1, 71)
+    for name, k in (("Fast", 1), ("Slow", 10), ("Odd", 7)):
+        last = k * ((r - 1) // k)                      # the tick at which it last stepped
+        assert np.allclose(res[f"{name}.t_step"][1:], last * 1e-3, atol=1e-12, rtol=0), name
+        assert np.allclose(res[f"{name}.h_step"][1:], k * 1e-3, atol=1e-15, rtol=0), name
+        assert np.array_equal(res[f"{name}.n_steps"][1:], (r - 1) // k + 1), name
+
+
+def test_fmu_error_stops_the_run_and_keeps_results(tmp_path, test_fmus):
+    sc = write_toml(tmp_path / "fail.toml", f"""
+[scenario]
+stop = 1.0
+step = 0.01
+[components]
+Fail = {{ fmu = "{test_fmus}/Failing.fmu" }}
+A    = {{ fmu = "{test_fmus}/LinearFirstOrder.fmu" }}
+[connections]
+"A.u" = "Fail.y"
+[parameters]
+"Fail.t_fail" = 0.5
+""")
+    out = tmp_path / "fail_out"
+    p = subprocess.run([sys.executable, "-m", "cosim", "run", str(sc), "--out", str(out), "--quiet"],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 1, p.stderr
+    assert "INCOMPLETE" in p.stderr and "Fail" in p.stderr and "t = 0.5" in p.stderr
+    assert "pressure sensor cable cut" in p.stderr          # the FMU's own log
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] is False
+    assert summary["error"]["component"] == "Fail" and summary["error"]["time"] == pytest.approx(0.5)
+    assert summary["error"]["status"] in ("error", "fatal")
+    # pythonfmu reports the exception as a fatal log line; the FMU's own message comes first
+    assert any("pressure sensor cable cut" in line for line in summary["error"]["fmu_log"])
+    assert any(line.startswith("[fatal]") for line in summary["error"]["fmu_log"])
+    res = read_csv(out / "results.csv")
+    assert len(res) == 51 and res["time"][-1] == pytest.approx(0.5)     # rows 0 .. 0.5 s kept
+
+
+def test_interface_mismatch_names_the_ports(tmp_path, test_fmus, project_fmus):
+    """Filling the Task slot of the test stand with an FMU of other ports is refused."""
+    sc = write_toml(tmp_path / "swap.toml", f"""
+[scenario]
+system = "{ROOT}/cosim/systems/teststand.toml"
+stop = 1.0
+step = 0.001
+[components]
+Task = {{ fmu = "{test_fmus}/LinearFirstOrder.fmu" }}
+""")
+    with pytest.raises(ScenarioError) as e:
+        load_and_check(sc)
+    msg = str(e.value)
+    assert "swap.toml" in msg and "components.Task.fmu" in msg and "does not fit slot Task" in msg
+    for port in ("phi1", "phi2", "dphi1", "dphi2", "M1", "p_set_biceps"):
+        assert f"'{port}'" in msg
+
+
+def load_and_check(path):
+    from cosim.execution import Master
+    return Master(load_scenario(path))
+
+
+BAD = [
+    ("[scenario]\nstop = 1.0\nstep = 0.001\nstpo = 3\n[components]\nA = {{ fmu = \"{f}\" }}\n",
+     "scenario.stpo: unknown key"),
+    ("[scenario]\nstop = \"long\"\nstep = 0.001\n[components]\nA = {{ fmu = \"{f}\" }}\n",
+     "scenario.stop: expected a number"),
+    ("[scenario]\nstop = 1.0\nstep = 0.001\n[components]\nA = {{ fmu = \"{f}\" }}\n[connections]\n\"Foo.u\" = \"A.y\"\n",
+     "unknown component 'Foo'"),
+    ("[scenario]\nstop = 1.0\nstep = 0.001\n[components]\nA = {{ fmu = \"{f}\" }}\n[connections]\n\"A.uu\" = \"A.y\"\n",
+     "missing input port 'uu'"),
+    ("[scenario]\nstop = 1.0\nstep = 0.001\n[components]\nA = {{ fmu = \"/nonexistent/X.fmu\" }}\n",
+     "components.A.fmu: FMU file not found"),
+    ("[scenario]\nstop = 1.0\nstep = 0.001\n[components]\nA = {{ fmu = \"{f}\", step = 0.0015 }}\n",
+     "components.A.step: 0.0015 s is not a whole multiple of the base step"),
+    ("[scenario]\nstop = 1.0005\nstep = 0.001\n[components]\nA = {{ fmu = \"{f}\" }}\n",
+     "scenario.stop: stop - start"),
+    ("[scenario]\nstop = 1.0\nstep = 0.001\n[components]\nA = {{ fmu = \"{f}\" }}\n[parameters]\n\"A.a\" = \"x\"\n",
+     "A.a is Real"),
+    ("[scenario]\nstop = 1.0\nstep = 0.001\n[components]\nA = {{ fmu = \"{f}\" }}\n[[events]]\ntime = 0.5\nset = {{ \"A.a\" = 2.0 }}\n",
+     "events can set inputs and tunable parameters only"),
+    ("[scenario\nstop = 1.0\n", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("text,expected", BAD, ids=[b[1][:30] for b in BAD])
+def test_bad_scenario_one_line_exit_2(tmp_path, test_fmus, text, expected):
+    sc = write_toml(tmp_path / "bad.toml", text.format(f=test_fmus / "LinearFirstOrder.fmu"))
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "cosim", "run", str(sc), "--out", str(out), "--quiet"],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    assert str(sc) in lines[0] and expected in lines[0], lines[0]
+    assert not out.exists()
+
+
+def test_existing_output_dir_is_not_overwritten_silently(tmp_path, test_fmus):
+    sc = write_toml(tmp_path / "ok.toml", LINEAR.format(h=0.01, coupling="jacobi", fmus=test_fmus))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("precious")
+    cmd = [sys.executable, "-m", "cosim", "run", str(sc), "--out", str(out), "--quiet"]
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 2 and "--force" in p.stderr and (out / "keep.txt").exists()
+    p = subprocess.run(cmd + ["--force"], capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    assert not (out / "keep.txt").exists() and (out / "results.csv").exists()
+    assert not [x for x in tmp_path.iterdir() if ".partial-" in x.name or ".old-" in x.name]
+
+
+def test_results_layout(tmp_path, test_fmus):
+    sc = write_toml(tmp_path / "ok.toml", LINEAR.format(h=0.01, coupling="jacobi", fmus=test_fmus))
+    summary, res = run_scenario(sc, tmp_path / "o")
+    back = read_csv(tmp_path / "o" / "results.csv")
+    assert back.dtype.names == ("time", "A.y", "B.y")
+    assert np.array_equal(back["A.y"], res["A.y"])        # %.17g round-trips doubles exactly
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    for key in ("complete", "stop_time", "time_reached", "real_time_factor", "metrics", "components"):
+        assert key in s
+    assert s["complete"] and s["time_reached"] == pytest.approx(2.0)
+    assert len(s["components"]["A"]["sha256"]) == 64
