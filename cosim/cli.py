@@ -81,6 +81,8 @@ def entry() -> None:
     pythonfmu's embedded-interpreter bookkeeping can corrupt the heap at shutdown
     (PythonFMU issue #228) after all results are safely written."""
     code = main()
+    from .components import remove_extracted
+    remove_extracted()
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)

@@ -9,6 +9,7 @@ error can be reported with what the FMU said.
 """
 from __future__ import annotations
 
+import atexit
 import collections
 import ctypes
 import hashlib
@@ -43,6 +44,30 @@ def _dispatch_log(component, instance_name, status, category, message):
 
 
 _LOGGER = fmi2CallbackLoggerTYPE(_dispatch_log)   # module level: must outlive every FMU
+
+# Extracted FMUs stay until the process ends: a pythonfmu FMU imports its Python
+# packages from its resources folder into the host interpreter, and later
+# instances (and lazy imports) still use those files. One folder per FMU content.
+_EXTRACTED: dict[str, str] = {}
+
+
+def _extracted(path: Path) -> str:
+    key = file_sha256(path)
+    if key not in _EXTRACTED or not Path(_EXTRACTED[key]).is_dir():
+        d = tempfile.mkdtemp(prefix=f"cosim_{path.stem}_")
+        extract(str(path), d)
+        _EXTRACTED[key] = d
+    return _EXTRACTED[key]
+
+
+def remove_extracted() -> None:
+    """Delete the extraction folders (at process end; called by the CLI and atexit)."""
+    for d in _EXTRACTED.values():
+        shutil.rmtree(d, ignore_errors=True)
+    _EXTRACTED.clear()
+
+
+atexit.register(remove_extracted)
 
 
 class FMUError(Exception):
@@ -110,15 +135,13 @@ class Component:
             v.name: Variable(v.name, v.valueReference, v.type, v.causality, v.variability, _unit(v), v.start)
             for v in self.md.modelVariables}
         self.fmu: FMU2Slave | None = None
-        self._unzipdir: str | None = None
         self.instantiated = False
         self.inputs: dict[str, IOBlock] = {}
         self.outputs: dict[str, IOBlock] = {}
 
     # -- life cycle -----------------------------------------------------------------
     def instantiate(self) -> None:
-        self._unzipdir = tempfile.mkdtemp(prefix=f"cosim_{self.name}_")
-        extract(str(self.path), self._unzipdir)
+        self._unzipdir = _extracted(self.path)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzipdir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
         _LOGS[self.name] = collections.deque(maxlen=LOG_KEEP)
@@ -187,9 +210,6 @@ class Component:
             except Exception:
                 pass
         self.instantiated = False
-        if self._unzipdir:
-            shutil.rmtree(self._unzipdir, ignore_errors=True)
-            self._unzipdir = None
 
     # -- fast I/O for the stepping loop ----------------------------------------------
     def prepare_io(self, inputs: list[str], outputs: list[str]) -> None:

@@ -23,8 +23,14 @@ DEFAULT_SIGNALS = {
 
 
 def cycle_bounds(phase: np.ndarray) -> list[int]:
-    """Sample indices where a new task cycle starts (the phase wraps from ~1 to ~0)."""
-    return [int(i) + 1 for i in np.flatnonzero(np.diff(phase) < -0.5)]
+    """Sample indices where task cycles start or end: each wrap of the phase from ~1
+    to ~0, plus the first sample if the run starts a cycle and the last if it ends one."""
+    wraps = [int(i) + 1 for i in np.flatnonzero(np.diff(phase) < -0.5)]
+    if len(phase) and phase[0] < 0.01 and (not wraps or wraps[0] > 0):
+        wraps.insert(0, 0)
+    if len(phase) and phase[-1] > 0.99:
+        wraps.append(len(phase))
+    return wraps
 
 
 def whole_cycles(result: np.ndarray, phase_column: str | None) -> slice:
@@ -32,7 +38,7 @@ def whole_cycles(result: np.ndarray, phase_column: str | None) -> slice:
     if phase_column is None or phase_column not in result.dtype.names:
         return slice(0, len(result))
     b = cycle_bounds(result[phase_column])
-    return slice(b[0], b[-1]) if len(b) >= 2 else slice(0, len(result))
+    return slice(b[0], b[-1]) if len(b) >= 2 else slice(0, len(result))   # samples [b0, b_end)
 
 
 def scenario_metrics(result: np.ndarray, overrides: dict[str, str] | None = None) -> dict:
@@ -45,7 +51,7 @@ def scenario_metrics(result: np.ndarray, overrides: dict[str, str] | None = None
     cyc = whole_cycles(result, have.get("phase"))
     if "phase" in have:
         out["whole_cycles"] = max(0, len(cycle_bounds(result[have["phase"]])) - 1)
-        out["whole_cycles_span_s"] = [float(t[cyc][0]), float(t[cyc][-1])]
+        out["whole_cycles_span_s"] = [float(t[cyc][0]), float(t[min(cyc.stop, len(t) - 1)])]
     if "shoulder_torque" in have:
         m1 = result[have["shoulder_torque"]]
         out["M1_std_Nm"] = float(np.std(m1[cyc]))

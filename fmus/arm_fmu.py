@@ -54,13 +54,13 @@ class Arm(PortSlave):
                                   ("m1", "m2", "l1", "l2", "g", "d1", "d2", "m_payload", "a_contact")})
         self.arm = ExudynArm(params, q0=(v[i.phi1_0], v[i.phi2_0]), dq0=(v[i.dphi1_0], v[i.dphi2_0]),
                              h_max=v[i.h_max])
-        self._out = [getattr(i, name) for name in ArmOutputs._fields]
+        self._write = self.output_writer(ArmOutputs._fields)
         self._in = (i.M1, i.M2, i.F_sup_x, i.F_sup_z)
-        self.publish(zip(self._out, self.arm.outputs))
+        self._write(self.arm.outputs)
 
     def on_tunable_change(self, names):
         self.arm.set_payload(self.value("m_payload"))
 
     def step(self, t, dt):
         v, (a, b, c, d) = self.values, self._in
-        self.publish(zip(self._out, self.arm.step(dt, v[a], v[b], v[c], v[d])))   # the model checks finiteness
+        self._write(self.arm.step(dt, v[a], v[b], v[c], v[d]))   # the model checks finiteness

@@ -1,8 +1,10 @@
 """Cobot FMU: the collaborative robot pushing on the upper arm (models.cobot)."""
+from pathlib import Path
+
 from fmus.fmu_base import PortSlave, input_port, output, parameter
 from models.cobot import Cobot as CobotModel
 from models.cobot import CobotMode, CobotOutputs, ForceController
-from models.support_profile import SupportProfile
+from models.support_profile import SYNTHETIC_CSV, SupportProfile
 
 C, FC = CobotModel, ForceController
 
@@ -39,7 +41,9 @@ class Cobot(PortSlave):
     def setup(self):
         v, i = self.values, self.idx
         path = v[i.profile_file]
-        profile = SupportProfile.from_csv(path) if path else SupportProfile.synthetic()
+        # the shipped profile is read from this FMU's own resources, as FMI requires
+        shipped = Path(self.resources) / "models" / "data" / SYNTHETIC_CSV.name
+        profile = SupportProfile.from_csv(path or shipped)
         if not v[i.profile_period] > 0:
             raise ValueError(f"profile_period must be > 0 s, got {v[i.profile_period]}")
         control = ForceController(F_cap=v[i.F_cap], bandwidth=v[i.bandwidth], delay=v[i.delay],
@@ -48,7 +52,7 @@ class Cobot(PortSlave):
                                 profile_period=v[i.profile_period], profile_offset=v[i.profile_offset],
                                 control=control)
         self.cobot.control.t = self.time
-        self._out = [getattr(i, name) for name in CobotOutputs._fields]
+        self._write = self.output_writer(CobotOutputs._fields)
 
     def _mode(self) -> CobotMode:
         m = self.value("mode")
@@ -63,4 +67,4 @@ class Cobot(PortSlave):
     def step(self, t, dt):
         v, i = self.values, self.idx
         o = self.cobot.step(t, dt, v[i.F_cmd], v[i.phi1], v[i.vx_contact], v[i.vz_contact])
-        self.publish(zip(self._out, o))
+        self._write(o)

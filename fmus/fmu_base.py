@@ -44,6 +44,7 @@ UNITS: dict[str, dict[str, int]] = {
     "N/s": {"kg": 1, "m": 1, "s": -3},
     "N.m": {"kg": 1, "m": 2, "s": -2},
     "N.m/rad": {"kg": 1, "m": 2, "s": -2, "rad": -1},
+    "N.m/(rad.s)": {"kg": 1, "m": 2, "s": -3, "rad": -1},
     "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
     "N.s/m": {"kg": 1, "s": -1},
     "Pa": {"kg": 1, "m": -1, "s": -2},
@@ -130,11 +131,22 @@ class PortSlave(Fmi2Slave):
     def value(self, name: str):
         return self.values[getattr(self.idx, name)]
 
-    def publish(self, names_and_values) -> None:
-        """Write outputs: an iterable of (index, value)."""
+    def output_writer(self, names: Sequence[str]):
+        """A function writing a tuple of values to the outputs `names`, in that order.
+        Ports declared contiguously in that order get one slice assignment (it runs
+        every step)."""
+        idx = [getattr(self.idx, n) for n in names]
         v = self.values
-        for i, x in names_and_values:
-            v[i] = x
+        if idx == list(range(idx[0], idx[0] + len(idx))):
+            a, b = idx[0], idx[0] + len(idx)
+
+            def write(values):
+                v[a:b] = values
+        else:
+            def write(values):
+                for i, x in zip(idx, values):
+                    v[i] = x
+        return write
 
     def _set(self, vr: int, value) -> None:
         if self._initialized:
@@ -185,7 +197,11 @@ class PortSlave(Fmi2Slave):
         if self._changed:
             changed, self._changed = {self.ports[i].name for i in self._changed}, set()
             self._guarded("parameter change", self.on_tunable_change, changed)
-        self._guarded("step", self.step, current_time, step_size)
+        try:
+            self.step(current_time, step_size)
+        except Exception as e:
+            self._report("step", e)
+            raise
         self.time = current_time + step_size
         return True
 
@@ -193,9 +209,12 @@ class PortSlave(Fmi2Slave):
         try:
             f(*args)
         except Exception as e:
-            self.log(f"{self.instance_name}: {what} failed at t={self.time:.6f} s: {e}\n"
-                     f"{traceback.format_exc(limit=4)}", Fmi2Status.error)
+            self._report(what, e)
             raise
+
+    def _report(self, what: str, e: Exception):
+        self.log(f"{self.instance_name}: {what} failed at t={self.time:.6f} s: {e}\n"
+                 f"{traceback.format_exc(limit=4)}", Fmi2Status.error)
 
     # -- to implement ---------------------------------------------------------------
     def setup(self) -> None:

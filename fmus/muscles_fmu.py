@@ -41,11 +41,11 @@ class Muscles(PortSlave):
         self.pair = MusclePair(default_biceps(scale), default_triceps(scale),
                                replace(valve, p=min(v[i.p_biceps_0], valve.p_max)),
                                replace(valve, p=min(v[i.p_triceps_0], valve.p_max)))
-        self._out = [getattr(i, name) for name in PairOutputs._fields]
+        self._write = self.output_writer(PairOutputs._fields)
         self._publish(v[i.theta_elbow])
 
     def _publish(self, theta):
-        self.publish(zip(self._out, self.pair.loads(theta, self.pair.valve_biceps.p, self.pair.valve_triceps.p)))
+        self._write(self.pair.loads(theta, self.pair.valve_biceps.p, self.pair.valve_triceps.p))
 
     def step(self, t, dt):
         v, i = self.values, self.idx

@@ -19,6 +19,8 @@ class Task(PortSlave):
         parameter("phi2_high", OVERHEAD_POSE[1], "rad", "forearm angle of the overhead pose"),
         parameter("kp_shoulder", T.kp_shoulder, "N.m/rad", "shoulder servo stiffness"),
         parameter("kd_shoulder", T.kd_shoulder, "N.m.s/rad", "shoulder servo damping"),
+        parameter("ki_shoulder", T.ki_shoulder, "N.m/(rad.s)", "shoulder servo integral gain"),
+        parameter("integral_limit", T.integral_limit, "N.m", "anti-wind-up clamp of the shoulder integral torque"),
         parameter("kp_elbow", T.kp_elbow, "N.m/rad", "elbow stiffness of the muscle control"),
         parameter("kd_elbow", T.kd_elbow, "N.m.s/rad", "elbow damping of the muscle control"),
         parameter("valve_lead", T.valve_lead, "s", "look-ahead of the elbow feed-forward (valve lag)"),
@@ -46,12 +48,13 @@ class Task(PortSlave):
         trajectory = TaskTrajectory(lower_pose(arm), (v[i.phi1_high], v[i.phi2_high]), v[i.period])
         self.control = TaskController(
             arm=arm, trajectory=trajectory, kp_shoulder=v[i.kp_shoulder], kd_shoulder=v[i.kd_shoulder],
+            ki_shoulder=v[i.ki_shoulder], integral_limit=v[i.integral_limit],
             kp_elbow=v[i.kp_elbow], kd_elbow=v[i.kd_elbow], valve_lead=v[i.valve_lead],
             p_cocontraction=v[i.p_cocontraction], p_max=v[i.p_max],
             biceps=default_biceps(), triceps=default_triceps(), hold=self._hold())
-        self._out = [getattr(i, name) for name in TaskOutputs._fields]
+        self._write = self.output_writer(TaskOutputs._fields)
         self._in = (i.phi1, i.phi2, i.dphi1, i.dphi2)
-        self.publish(zip(self._out, self.control.step(self.time, *[v[k] for k in self._in])))
+        self._write(self.control.step(self.time, 0.0, *[v[k] for k in self._in]))
 
     def _hold(self) -> bool:
         m = self.value("mode")
@@ -68,4 +71,4 @@ class Task(PortSlave):
         if not math.isfinite(sum(y)):
             for k in self._in:
                 finite(self.ports[k].name, v[k])
-        self.publish(zip(self._out, self.control.step(t, *y)))
+        self._write(self.control.step(t, dt, *y))

@@ -7,8 +7,10 @@ the hand above the shoulder. Each cycle: hold low (pick), lift, hold overhead
 velocity and acceleration are continuous.
 
 Control: the shoulder servo applies computed-torque feed-forward from the
-nominal arm model plus PD feedback -> M1 (what the stand reads from the motor
-currents). The elbow is driven by the muscles: a desired elbow torque
+nominal arm model plus PID feedback -> M1 (what the stand reads from the motor
+currents). The integral action (clamped against wind-up) makes the servo take
+up what the model does not know, the cobot's support among it, so that the
+arm stays on its path and M1 shows the support. The elbow is driven by the muscles: a desired elbow torque
 (feed-forward, evaluated `valve_lead` ahead to compensate the valve lag, plus
 PD on the elbow flexion) is turned into pressure commands by the inverse
 static muscle model with co-contraction.
@@ -100,6 +102,8 @@ class TaskController:
     trajectory: TaskTrajectory | None = None
     kp_shoulder: float = 150.0     # N*m/rad
     kd_shoulder: float = 12.0      # N*m*s/rad
+    ki_shoulder: float = 400.0     # N*m/(rad*s)
+    integral_limit: float = 15.0   # N*m, anti-wind-up clamp of the integral torque
     kp_elbow: float = 20.0         # N*m/rad
     kd_elbow: float = 1.5          # N*m*s/rad
     valve_lead: float = 0.04       # s, feed-forward look-ahead for the valve lag
@@ -108,6 +112,7 @@ class TaskController:
     biceps: Muscle = field(default_factory=default_biceps)
     triceps: Muscle = field(default_factory=default_triceps)
     hold: bool = False             # hold the lower pose instead of running the task
+    integral: float = 0.0          # N*m, state of the shoulder integrator
 
     def __post_init__(self):
         if self.trajectory is None:
@@ -118,11 +123,15 @@ class TaskController:
             return Reference(self.trajectory.q_low, (0.0, 0.0), (0.0, 0.0), 0.0)
         return self.trajectory.at(t)
 
-    def step(self, t: float, phi1: float, phi2: float, dphi1: float, dphi2: float) -> TaskOutputs:
+    def step(self, t: float, dt: float, phi1: float, phi2: float, dphi1: float, dphi2: float) -> TaskOutputs:
+        """Commands for the interval [t, t + dt) from the measurements at t."""
         p = self.arm
         ref = self.reference(t)
         M1_ff, _ = inverse_dynamics(ref.q, ref.dq, ref.ddq, p)
-        M1 = M1_ff + self.kp_shoulder * (ref.q[0] - phi1) + self.kd_shoulder * (ref.dq[0] - dphi1)
+        e1 = ref.q[0] - phi1
+        M1 = M1_ff + self.kp_shoulder * e1 + self.kd_shoulder * (ref.dq[0] - dphi1) + self.integral
+        lim = self.integral_limit
+        self.integral = min(max(self.integral + self.ki_shoulder * e1 * dt, -lim), lim)
         ahead = self.reference(t + self.valve_lead)
         _, M2_ff = inverse_dynamics(ahead.q, ahead.dq, ahead.ddq, p)
         theta, dtheta = phi2 - phi1, dphi2 - dphi1

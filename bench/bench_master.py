@@ -1,0 +1,128 @@
+#!/usr/bin/env python3
+"""Master overhead and real-time factor of the plant co-simulation.
+
+1. Master overhead: wall time of Master.run on the four FMUs of `free`, divided
+   by the wall time of the bare FMI calls (set inputs, doStep, get outputs) on
+   the same FMUs in a plain loop with the same schedule, fed the very inputs
+   the master fed them (captured in a first run), so the FMUs do identical work.
+   Goal <= 1.25.
+2. Real-time factor of `free` at its 1 ms base step, as `cosim run` reports it
+   (simulated seconds per wall second of the stepping loop). Goal >= 20.
+
+    python bench/bench_master.py [--seconds 10]
+"""
+from __future__ import annotations
+
+import argparse
+import ctypes
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from cosim.components import Component  # noqa: E402
+from cosim.config import load_scenario  # noqa: E402
+from cosim.execution import Master  # noqa: E402
+
+
+def shortened(seconds: float):
+    sc = load_scenario("free")
+    sc.stop = sc.start + seconds
+    return sc
+
+
+def capture_inputs(seconds: float) -> dict[str, list[list[bytes]]]:
+    """Run the master once and keep every input block each component was given, in step order."""
+    captured: dict[str, list[list[bytes]]] = {}
+    original = Component.push_inputs
+
+    def spy(self, t):
+        captured.setdefault(self.name, []).append([bytes(b.values) for b in self.inputs.values()])
+        return original(self, t)
+
+    Component.push_inputs = spy
+    try:
+        m = Master(shortened(seconds))
+        m.initialize()
+        captured.clear()            # keep only the stepping loop's pushes
+        m.run()
+        m.close()
+    finally:
+        Component.push_inputs = original
+    return captured
+
+
+def timed_master(seconds: float) -> float:
+    m = Master(shortened(seconds))
+    m.initialize()
+    outcome, _ = m.run()
+    m.close()
+    assert outcome.complete
+    return outcome.wall_time
+
+
+def timed_bare_loop(seconds: float, captured) -> float:
+    """The same FMUs, same schedule, same inputs: only the FMI calls, no master."""
+    m = Master(shortened(seconds))
+    m.initialize()
+    schedule = m._schedule()
+    period = len(schedule)
+    h = m.sc.step
+    # per component: the raw calls and, for each of its steps, the input bytes to load
+    plans = {}
+    for name, c in m.components.items():
+        sets = [(fn, cc, vr, n, values) for fn, cc, vr, n, values, _ in c._setters]
+        gets = [(fn, cc, vr, n, values) for fn, cc, vr, n, values, _ in c._getters]
+        plans[name] = (sets, c._raw_do_step, c._c, gets, iter(captured[name]))
+    due_names = [[c.name for c, _, _ in due] for due in schedule]
+    steps = {name: m.sc.step_multiple(name) * h for name in m.components}
+    memmove = ctypes.memmove
+    t0 = time.perf_counter()
+    for n in range(m.sc.n_steps):
+        t = m.sc.start + n * h
+        for name in due_names[n % period]:
+            sets, do_step, cc, gets, feed = plans[name]
+            for (fn, c, vr, k, values), data in zip(sets, next(feed)):
+                memmove(values, data, len(data))
+                fn(c, vr, k, values)
+            do_step(cc, t, steps[name], 1)
+            for fn, c, vr, k, values in gets:
+                fn(c, vr, k, values)
+    wall = time.perf_counter() - t0
+    m.close()
+    return wall
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds of `free` for the overhead")
+    ap.add_argument("--repeat", type=int, default=3, help="timed repetitions (the best is reported)")
+    args = ap.parse_args(argv)
+    print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} cpus, Python {platform.python_version()}")
+    print(f"scenario free, first {args.seconds:g} s, components and steps: "
+          + ", ".join(f"{n} {s.step or load_scenario('free').step:g} s"
+                      for n, s in load_scenario("free").components.items()))
+    captured = capture_inputs(args.seconds)
+    master = min(timed_master(args.seconds) for _ in range(args.repeat))
+    bare = min(timed_bare_loop(args.seconds, captured) for _ in range(args.repeat))
+    print(f"master loop            {master:8.3f} s wall")
+    print(f"bare FMI calls loop    {bare:8.3f} s wall")
+    print(f"master overhead ratio  {master / bare:8.3f}   (goal <= 1.25)")
+
+    from cosim.runner import run_scenario
+    summary, _ = run_scenario("free", None)
+    print(f"free, full {summary['stop_time']:g} s at {summary['base_step'] * 1e3:g} ms base step: "
+          f"real-time factor {summary['real_time_factor']:.1f}   (goal >= 20)")
+    from cosim.components import remove_extracted
+    remove_extracted()
+    sys.stdout.flush()
+    os._exit(0)   # see cosim.cli.entry: skip pythonfmu's interpreter-shutdown hazards
+
+
+if __name__ == "__main__":
+    main()

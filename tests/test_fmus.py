@@ -1,0 +1,46 @@
+"""Every built FMU: fmpy validate finds nothing, ports have units and descriptions,
+and each runs in fmpy's own master (simulate_fmu), not only in ours."""
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy import read_model_description, simulate_fmu
+from fmpy.validation import validate_fmu
+
+NAMES = ["Arm", "Muscles", "Cobot", "Task"]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_fmpy_validate_finds_no_problem(project_fmus, name):
+    assert validate_fmu(str(project_fmus / f"{name}.fmu")) == []
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_ports_declare_units_and_descriptions(project_fmus, name):
+    md = read_model_description(str(project_fmus / f"{name}.fmu"))
+    units = {u.name for u in md.unitDefinitions}
+    assert md.coSimulation.canHandleVariableCommunicationStepSize
+    for v in md.modelVariables:
+        assert v.description, f"{name}.{v.name} has no description"
+        if v.type == "Real":
+            assert v.unit in units, f"{name}.{v.name}: unit {v.unit!r} not declared"
+    with zipfile.ZipFile(project_fmus / f"{name}.fmu") as z:
+        files = z.namelist()
+    assert "resources/requirements.txt" in files and "binaries/linux64/" + name + ".so" in files
+
+
+@pytest.mark.parametrize("name,inputs", [
+    ("Arm", {"M1": 1.0}), ("Muscles", {"p_set_biceps": 2e5, "theta_elbow": 0.6}),
+    ("Cobot", {"F_cmd": 50.0}), ("Task", {})])
+def test_runs_in_fmpy_simulate_fmu(project_fmus, name, inputs):
+    """fmpy's master with its own input handling: 1 s at 1 ms, finite outputs."""
+    signals = None
+    if inputs:
+        signals = np.array([(0.0, *inputs.values()), (1.0, *inputs.values())],
+                           dtype=[("time", float)] + [(k, float) for k in inputs])
+    start = {"mode": 1} if name == "Cobot" else {}
+    res = simulate_fmu(str(project_fmus / f"{name}.fmu"), stop_time=1.0, output_interval=1e-3, step_size=1e-3,
+                       input=signals, start_values=start)
+    assert len(res) > 900
+    for n in res.dtype.names:
+        assert np.all(np.isfinite(res[n].astype(float))), n

@@ -1,0 +1,107 @@
+"""The shipped scenarios through the command line, as a user runs them."""
+import json
+import math
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from fmpy.util import read_csv
+
+from conftest import ROOT, write_toml
+from cosim.config import load_scenario
+from cosim.runner import run_scenario
+from models.muscles import default_biceps, default_triceps, pressures_for_torque
+from models.task import lower_pose
+
+
+@pytest.fixture(scope="module")
+def free_run(project_fmus, tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "free"
+    p = subprocess.run([sys.executable, "-m", "cosim", "run", "free", "--out", str(out), "--quiet"],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    return out
+
+
+def test_free_writes_results_summary_and_plots(free_run):
+    s = json.loads((free_run / "summary.json").read_text())
+    assert s["complete"] and s["time_reached"] == pytest.approx(30.0)
+    assert s["real_time_factor"] > 1.0
+    for png in ("angles.png", "hand_path.png", "shoulder_torque.png", "support_force.png"):
+        assert (free_run / png).stat().st_size > 10_000
+    res = read_csv(free_run / "results.csv")
+    assert res["time"][-1] == pytest.approx(30.0) and len(res) == 30_001
+    m = s["metrics"]
+    assert m["whole_cycles"] == 5                      # 30 s of 6 s cycles
+    # the arm does the task: hand within 5 cm of its path, overhead reached
+    assert m["hand_tracking_max_m"] < 0.05
+    assert res["Arm.z_hand"].max() > 0.45
+    # the cobot pushes, within its cap, and the shoulder torque the stand reads is lower overhead
+    assert 0 < m["F_sup_max_N"] <= 150.0 and np.all(res["Cobot.F_sup"] >= 0)
+
+
+def test_unsupported_has_no_support_and_more_shoulder_torque(free_run, project_fmus, tmp_path):
+    out = tmp_path / "unsupported"
+    p = subprocess.run([sys.executable, "-m", "cosim", "run", "unsupported", "--out", str(out), "--quiet",
+                        "--no-plots"], capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    res = read_csv(out / "results.csv")
+    free = read_csv(free_run / "results.csv")
+    assert np.all(res["Cobot.F_sup"] == 0.0)
+    # overhead (phase 0.5..0.67) the support takes over part of the shoulder torque
+    hold_high = (free["Task.phase"] > 0.52) & (free["Task.phase"] < 0.65)
+    reduction = np.mean(res["Task.M1"][hold_high] - free["Task.M1"][hold_high])
+    support_torque = 0.2 * np.mean(free["Cobot.F_sup"][hold_high])    # a_contact * F
+    assert reduction == pytest.approx(support_torque, rel=0.15)
+
+
+def test_teststand_starts_in_the_static_lower_pose():
+    sc = load_scenario("free")
+    q = lower_pose()
+    assert sc.parameters[("Arm", "phi1_0")][0] == pytest.approx(q[0], abs=1e-9)
+    assert sc.parameters[("Arm", "phi2_0")][0] == pytest.approx(q[1], abs=1e-9)
+    pb, pt = pressures_for_torque(2.3, q[1] - q[0], default_biceps(), default_triceps(), 1e5, 6e5)
+    assert sc.parameters[("Muscles", "p_biceps_0")][0] == pytest.approx(pb, rel=1e-3)
+    assert sc.parameters[("Muscles", "p_triceps_0")][0] == pytest.approx(pt, rel=1e-3)
+
+
+SHORT = """
+[scenario]
+system = "{root}/cosim/systems/teststand.toml"
+stop = 3.0
+step = 0.001
+{extra}
+"""
+
+
+def test_same_scenario_same_numbers(project_fmus, tmp_path):
+    sc = write_toml(tmp_path / "short.toml", SHORT.format(root=ROOT, extra=""))
+    _, a = run_scenario(sc, None)
+    _, b = run_scenario(sc, None)
+    for n in a.dtype.names:
+        assert np.array_equal(a[n], b[n]), n
+
+
+def test_swapping_a_slot_is_one_line(project_fmus, tmp_path):
+    """A 'PLC' FMU with the same ports fills the Task slot by one line; same numbers."""
+    plc = tmp_path / "plc" / "TaskPLC.fmu"
+    plc.parent.mkdir()
+    shutil.copy(project_fmus / "Task.fmu", plc)
+    base = write_toml(tmp_path / "base.toml", SHORT.format(root=ROOT, extra=""))
+    swap = write_toml(tmp_path / "swap.toml", SHORT.format(root=ROOT, extra="")
+                      + f'[components]\nTask = {{ fmu = "{plc}" }}\n')
+    s, a = run_scenario(base, None)
+    s2, b = run_scenario(swap, None)
+    assert s2["components"]["Task"]["fmu"] == str(plc)
+    assert np.array_equal(a["Task.M1"], b["Task.M1"]) and np.array_equal(a["Arm.phi1"], b["Arm.phi1"])
+
+
+def test_scenario_event_changes_a_tunable_parameter(project_fmus, tmp_path):
+    sc = write_toml(tmp_path / "ev.toml", SHORT.format(root=ROOT, extra="")
+                    + '[[events]]\ntime = 1.0\nset = { "Cobot.mode" = 0 }\n')
+    s, r = run_scenario(sc, None)
+    assert s["events_applied"] == [{"time": 1.0, "target": "Cobot.mode", "value": 0}]
+    # off: the demand drops to 0 and the force follows with the 8 Hz lag (20 ms)
+    assert np.all(r["Cobot.F_sup"][r["time"] > 1.3] < 1e-3)
