@@ -44,3 +44,11 @@ def test_runs_in_fmpy_simulate_fmu(project_fmus, name, inputs):
     assert len(res) > 900
     for n in res.dtype.names:
         assert np.all(np.isfinite(res[n].astype(float))), n
+
+
+def test_interface_doc_is_current(project_fmus):
+    import build_fmus
+    text = build_fmus.INTERFACE_DOC.read_text()
+    section = text.split(build_fmus.BEGIN, 1)[1].split(build_fmus.END, 1)[0]
+    expected = build_fmus.port_tables([project_fmus / f"{n}.fmu" for n in build_fmus.PYTHON_FMUS])
+    assert section.strip() == expected.strip(), "run: python build_fmus.py --interface-doc"
