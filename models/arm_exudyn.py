@@ -62,7 +62,7 @@ class ExudynArm:
     """Exudyn double pendulum stepped one communication interval at a time."""
 
     def __init__(self, p: ArmParameters, q0=(0.0, 0.0), dq0=(0.0, 0.0), h_max: float = 1e-3,
-                 newton_tolerance: float = 1e-10):
+                 newton_tolerance: float = 1e-8):
         p.validate()
         if not h_max > 0:
             raise ValueError(f"h_max must be > 0, got {h_max}")
