@@ -25,6 +25,7 @@ PYTHON_FMUS = {
     "Muscles": ROOT / "fmus" / "muscles_fmu.py",
     "Cobot": ROOT / "fmus" / "cobot_fmu.py",
     "Task": ROOT / "fmus" / "task_fmu.py",
+    "Excitation": ROOT / "fmus" / "excitation_fmu.py",
 }
 
 

@@ -186,6 +186,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     _read_connections(doc.table("connections"), connections)
     _read_parameters(doc.table("parameters"), parameters)
     order = _name_list(sc, "order") or order or list(components)
+    if "order" not in sc.data:
+        # components the scenario adds to a system step first: they are typically
+        # signal sources and controllers, which should precede the plant
+        order = [c for c in components if c not in order] + [c for c in order if c in components]
     init_order = _name_list(sc, "init_order") or init_order or list(reversed(order))
     if not components:
         raise ScenarioError(path, "components", "no components: name a system file or list components")

@@ -66,6 +66,7 @@ def make_summary(scenario, master: Master, outcome: RunOutcome, result) -> dict:
         "time_reached": outcome.time_reached,
         "base_step": scenario.step,
         "coupling": scenario.coupling,
+        "order": list(scenario.components),
         "seed": scenario.seed,
         "wall_time_s": outcome.wall_time,
         "setup_time_s": outcome.setup_time,

@@ -4,6 +4,7 @@ import math
 from fmus.fmu_base import PortSlave, finite, input_port, output, parameter
 from models.arm_parameters import ArmParameters
 from models.muscles import default_biceps, default_triceps
+from models.sensors import GaussianNoise
 from models.task import OVERHEAD_POSE, TaskController, TaskOutputs, TaskTrajectory, lower_pose
 
 T = TaskController
@@ -27,6 +28,8 @@ class Task(PortSlave):
         parameter("p_cocontraction", T.p_cocontraction, "Pa", "pressure kept in the antagonist muscle"),
         parameter("p_max", T.p_max, "Pa", "highest pressure command"),
         parameter("m_payload_model", 0.0, "kg", "payload assumed by the feed-forward model"),
+        parameter("M1_noise_std", 0.0, "N.m", "standard deviation of the noise on M1_meas (motor-current reading)"),
+        parameter("seed", 0, "", "seed of the measurement noise"),
         input_port("phi1", 0.0, "rad", "measured upper-arm angle"),
         input_port("phi2", 0.0, "rad", "measured forearm angle"),
         input_port("dphi1", 0.0, "rad/s", "measured upper-arm rate"),
@@ -40,6 +43,7 @@ class Task(PortSlave):
         output("phi1_ref", "rad", "reference upper-arm angle"),
         output("phi2_ref", "rad", "reference forearm angle"),
         output("M2_des", "N.m", "elbow torque the muscles are asked for"),
+        output("M1_meas", "N.m", "shoulder torque as the stand measures it: M1 plus sensor noise"),
     )
 
     def setup(self):
@@ -54,7 +58,12 @@ class Task(PortSlave):
             biceps=default_biceps(), triceps=default_triceps(), hold=self._hold())
         self._write = self.output_writer(TaskOutputs._fields)
         self._in = (i.phi1, i.phi2, i.dphi1, i.dphi2)
-        self._write(self.control.step(self.time, 0.0, *[v[k] for k in self._in]))
+        self.noise = GaussianNoise(v[i.M1_noise_std], v[i.seed])
+        self._outputs(self.control.step(self.time, 0.0, *[v[k] for k in self._in]))
+
+    def _outputs(self, o):
+        self._write(o)
+        self.values[self.idx.M1_meas] = o.M1 + self.noise.sample()
 
     def _hold(self) -> bool:
         m = self.value("mode")
@@ -71,4 +80,4 @@ class Task(PortSlave):
         if not math.isfinite(sum(y)):
             for k in self._in:
                 finite(self.ports[k].name, v[k])
-        self._write(self.control.step(t, dt, *y))
+        self._outputs(self.control.step(t, dt, *y))
