@@ -1,4 +1,9 @@
-"""Command line: `cosim run SCENARIO --out DIR` (also `python -m cosim`).
+"""Command line (also `python -m cosim`):
+
+    cosim run SCENARIO --out DIR
+    cosim identify RESULTS.csv --input COL --output COL --method havokc --out MODEL.npz
+    cosim validate MODEL.npz RESULTS.csv [--json OUT.json] [--plot OUT.png]
+
 
 Exit status: 0 complete, 1 the run stopped early (FMU error, interrupt; the
 results so far are written), 2 bad input (scenario file, FMU misfit, output
@@ -64,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     run.set_defaults(func=cmd_run)
+    from .identify import add_parsers
+    add_parsers(sub)
     return ap
 
 

@@ -1,0 +1,60 @@
+"""ARX: y_{k+1} = sum_i a_i y_{k-i} + sum_j b_j u_{k-j}, ordinary least squares.
+
+Its state-space form is the window of past outputs and inputs (exact shifts
+plus one regressed row), the same state as HAVOKc's, so the two compare on
+equal terms. With `period` the regression is on period differences, as in
+HAVOKc. Least squares is biased when the regressors (past outputs) are noisy.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .data import IOData
+from .embedding import assemble_periodic, offsets, output_selector, periodic_difference, shift_window_model
+from .model import Window, WindowModel
+
+
+class ARX:
+    method = "arx"
+
+    def __init__(self, na: int = 10, nb: int | None = None, period: int = 0, ridge: float = 0.0,
+                 center: bool = True):
+        self.na, self.nb, self.period, self.ridge = na, na if nb is None else nb, period, ridge
+        self.center = center
+        self.model: WindowModel | None = None
+
+    def fit(self, data: IOData) -> "ARX":
+        t0 = time.perf_counter()
+        P = self.period
+        ny, nu = data.y.shape[1], data.u.shape[1]
+        # the window holds u_{k-1}..u_{k-nb+1}; u_k enters directly: nb input coefficients
+        flat = Window(self.na, self.nb - 1, ny, nu)
+        u_off, y_off = offsets(data, self.center and not P)
+        du = periodic_difference(data.u - u_off, P)
+        dy = periodic_difference(data.y - y_off, P)
+        ks = np.arange(flat.first, len(dy) - 1)
+        Z = np.vstack([flat.states(dy, du, ks), du[ks].T]).T     # regressors, one row per sample
+        target = dy[ks + 1]
+        if self.ridge:   # ridge as extra rows: keeps lstsq's conditioning (no normal equations)
+            Z = np.vstack([Z, np.sqrt(self.ridge) * np.eye(Z.shape[1])])
+            target = np.vstack([target, np.zeros((Z.shape[1], ny))])
+        theta = np.linalg.lstsq(Z, target, rcond=None)[0].T     # (ny, dim + nu)
+        d = flat.dim
+        A_d, B_d = shift_window_model(theta[:, :d], theta[:, d:], flat)
+        C_d = output_selector(flat)
+        window = Window(self.na, self.nb - 1, ny, nu, P)
+        A, B, C, D = assemble_periodic(A_d, B_d, C_d, window) if P else (A_d, B_d, C_d, np.zeros((ny, nu)))
+        meta = {"method": self.method, "na": self.na, "nb": self.nb, "period_samples": P, "ridge": self.ridge,
+                "dt": data.dt, "input_names": data.input_names, "output_names": data.output_names,
+                "training_data": data.source, "training_sha256": data.sha256(), "training_samples": data.n,
+                "fit_time_s": time.perf_counter() - t0}
+        self.model = WindowModel(A, B, C, D, data.dt, window=window, meta=meta, u_offset=u_off, y_offset=y_off)
+        return self
+
+    def predict(self, data: IOData, steps: int):
+        return self.model.predict(data, steps)
+
+    def simulate(self, data: IOData):
+        return self.model.free_run(data)

@@ -1,0 +1,129 @@
+"""Input/output data for identification: loading a results CSV, resampling, hashing."""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+class DataError(ValueError):
+    """Unusable data: names the file and what was expected."""
+
+
+@dataclass
+class IOData:
+    """Uniformly sampled signals: u (N x nu), y (N x ny), sample period dt (s)."""
+
+    u: np.ndarray
+    y: np.ndarray
+    dt: float
+    input_names: list[str] = field(default_factory=list)
+    output_names: list[str] = field(default_factory=list)
+    source: str = ""
+
+    def __post_init__(self):
+        self.u = np.asarray(self.u, float).reshape(len(self.u), -1)
+        self.y = np.asarray(self.y, float).reshape(len(self.y), -1)
+        if len(self.u) != len(self.y):
+            raise DataError(f"{self.source}: input and output lengths differ ({len(self.u)} vs {len(self.y)})")
+        if not self.input_names:
+            self.input_names = [f"u{i}" for i in range(self.u.shape[1])]
+        if not self.output_names:
+            self.output_names = [f"y{i}" for i in range(self.y.shape[1])]
+        if not (np.all(np.isfinite(self.u)) and np.all(np.isfinite(self.y))):
+            raise DataError(f"{self.source}: data contain NaN or infinite values")
+
+    @property
+    def n(self) -> int:
+        return len(self.y)
+
+    def sha256(self) -> str:
+        h = hashlib.sha256()
+        h.update(np.float64(self.dt).tobytes())
+        h.update(np.ascontiguousarray(self.u).tobytes())
+        h.update(np.ascontiguousarray(self.y).tobytes())
+        return h.hexdigest()
+
+    def resampled(self, dt: float) -> "IOData":
+        """Sample period `dt`, an integer multiple of the current one, by block means
+        over each new sample interval: what a controller averaging its fast samples
+        between its cycles sees, causal and free of aliasing of white noise."""
+        k = round(dt / self.dt)
+        if k < 1 or abs(k * self.dt - dt) > 1e-9 * dt:
+            raise DataError(f"{self.source}: model sample period {dt} s is not an integer multiple of the data's "
+                            f"{self.dt} s")
+        if k == 1:
+            return self
+        m = (self.n - 1) // k          # block j averages samples (j*k, j*k + k], ending at t = (j+1) k dt
+        sl = slice(1, 1 + m * k)
+        mean = lambda x: x[sl].reshape(m, k, -1).mean(axis=1)
+        return IOData(mean(self.u), mean(self.y), dt, self.input_names, self.output_names,
+                      f"{self.source} (block means over {k} samples)")
+
+
+def read_columns(path: str | Path) -> tuple[list[str], np.ndarray]:
+    """Header names and the numeric table of a CSV written by `cosim run` (or any CSV
+    with a quoted or plain header and a `time` column)."""
+    path = Path(path)
+    try:
+        with open(path) as f:
+            header = f.readline()
+        names = [n.strip().strip('"') for n in header.strip().split(",")]
+        table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except OSError as e:
+        raise DataError(f"{path}: cannot read: {e.strerror}") from None
+    except ValueError as e:
+        raise DataError(f"{path}: not a numeric CSV table: {e}") from None
+    if table.shape[1] != len(names):
+        raise DataError(f"{path}: {len(names)} header names but {table.shape[1]} columns")
+    return names, table
+
+
+def load_csv(path: str | Path, inputs: list[str], outputs: list[str], resample: bool = False,
+             rtol: float = 1e-6) -> IOData:
+    """Columns `inputs` and `outputs` of a results CSV. Sampling must be uniform; with
+    resample=True non-uniform data are linearly interpolated onto the median step."""
+    names, table = read_columns(path)
+    if "time" not in names:
+        raise DataError(f"{path}: no 'time' column")
+    missing = [c for c in inputs + outputs if c not in names]
+    if missing:
+        raise DataError(f"{path}: no column {', '.join(repr(m) for m in missing)}; columns are "
+                        f"{', '.join(n for n in names if n != 'time')}")
+    t = table[:, names.index("time")]
+    if len(t) < 3:
+        raise DataError(f"{path}: needs at least 3 samples, has {len(t)}")
+    steps = np.diff(t)
+    dt = float(np.median(steps))
+    if not dt > 0 or np.any(steps <= 0):
+        raise DataError(f"{path}: time must increase strictly")
+    cols = lambda sel: np.column_stack([table[:, names.index(c)] for c in sel])
+    u, y = cols(inputs), cols(outputs)
+    if np.max(np.abs(steps - dt)) > rtol * dt:
+        if not resample:
+            raise DataError(f"{path}: sampling is not uniform (steps from {steps.min():.6g} to {steps.max():.6g} s);"
+                            " pass --resample to interpolate onto a uniform grid")
+        grid = t[0] + dt * np.arange(int(np.floor((t[-1] - t[0]) / dt)) + 1)
+        u = np.column_stack([np.interp(grid, t, c) for c in u.T])
+        y = np.column_stack([np.interp(grid, t, c) for c in y.T])
+    return IOData(u, y, dt, inputs, outputs, str(path))
+
+
+def estimate_period(y: np.ndarray, dt: float, min_period: float = 1.0, threshold: float = 0.8) -> float:
+    """Dominant period (s) of the first output from its autocorrelation, or 0.0 if no
+    lag between min_period and a third of the record correlates above `threshold`."""
+    x = np.asarray(y, float).reshape(len(y), -1)[:, 0]
+    x = x - x.mean()
+    n = len(x)
+    f = np.fft.rfft(x, 2 * n)
+    ac = np.fft.irfft(f * np.conj(f))[:n]
+    ac = ac / ac[0] / (1 - np.arange(n) / n)      # unbiased normalisation
+    lo, hi = int(np.ceil(min_period / dt)), n // 3
+    if hi <= lo + 2:
+        return 0.0
+    seg = ac[lo:hi]
+    peaks = [i for i in range(1, len(seg) - 1) if seg[i] >= seg[i - 1] and seg[i] >= seg[i + 1]]
+    good = [i for i in peaks if seg[i] >= threshold and seg[i] >= 0.9 * seg.max()]
+    return (lo + good[0]) * dt if good else 0.0   # the shortest lag: not a multiple of the period

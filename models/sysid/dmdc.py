@@ -1,0 +1,46 @@
+"""DMD with control (Proctor, Brunton & Kutz 2016) on the measured outputs themselves:
+y_{k+1} = A y_k + B u_k, the regression truncated to rank r of [Y; U] (SVD).
+
+With a single measured output this is a first-order model: the baseline that
+shows what the delay embedding of HAVOKc adds.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .data import IOData
+from .embedding import gavish_donoho_rank, offsets
+from .model import Window, WindowModel
+
+
+class DMDc:
+    method = "dmdc"
+
+    def __init__(self, rank: int | None = None, center: bool = True):
+        self.rank, self.center = rank, center
+        self.model: WindowModel | None = None
+
+    def fit(self, data: IOData) -> "DMDc":
+        t0 = time.perf_counter()
+        ny, nu = data.y.shape[1], data.u.shape[1]
+        u_off, y_off = offsets(data, self.center)
+        y, u = data.y - y_off, data.u - u_off
+        Omega = np.vstack([y[:-1].T, u[:-1].T])
+        U, S, Vt = np.linalg.svd(Omega, full_matrices=False)
+        r = self.rank or gavish_donoho_rank(S, Omega.shape)
+        G = y[1:].T @ Vt[:r].T @ np.diag(1 / S[:r]) @ U[:, :r].T
+        A, B = G[:, :ny], G[:, ny:]
+        meta = {"method": self.method, "rank": r, "dt": data.dt, "input_names": data.input_names,
+                "output_names": data.output_names, "training_data": data.source,
+                "training_sha256": data.sha256(), "training_samples": data.n, "fit_time_s": time.perf_counter() - t0}
+        self.model = WindowModel(A, B, np.eye(ny), np.zeros((ny, nu)), data.dt, window=Window(1, 0, ny, nu),
+                                 meta=meta, u_offset=u_off, y_offset=y_off)
+        return self
+
+    def predict(self, data: IOData, steps: int):
+        return self.model.predict(data, steps)
+
+    def simulate(self, data: IOData):
+        return self.model.free_run(data)

@@ -1,0 +1,183 @@
+"""HAVOK with control (HAVOKc): paper Sect. 5, Fig. 4, made to work with inputs.
+
+1. Embed: windows h_k = [y_k .. y_{k-q+1}, u_{k-1} .. u_{k-p}] of the measured
+   outputs and past inputs (each channel scaled by its standard deviation).
+   Past inputs are what makes the embedding exact for a linear system: with
+   q >= n and p >= q - 1 the window determines the future given the inputs.
+   Optionally, for a plant doing a periodic task of known period P, the
+   window is taken of the period differences dy_k = y_k - y_{k-P},
+   du_k = u_k - u_{k-P}: the periodic part of the motion cancels, whatever its
+   waveform (payload, reference), and the model carries the task as an exact
+   internal model of period P.
+2. SVD of the Hankel matrix H = [h_k0 .. h_N] = U S V^T; keep r right singular
+   vectors. Rule (unless `rank` is given): the past inputs are exact, so r keeps
+   as many directions as they span, plus the output-window directions, with the
+   inputs projected out, above the Gavish-Donoho optimal hard threshold.
+3. DMD with control on the truncated coordinates v_k = S^-1 U^T h_k:
+   v_{k+1} = Xi_A v_k + Xi_B u_k  (least squares, Fig. 4 c-d).
+4. Closed form for the physical window (Fig. 4 f):
+   h_{k+1} = U S Xi_A S^-1 U^T h_k + U S Xi_B u_k,
+   so the model's state is the window of measurements itself: a controller
+   fills it from the sensor history and needs no observer.
+
+The reduced form (v, plus the period buffers) predicts identically from the
+second sample on; it is what `predict` and `free_run` use, because the
+physical form of a periodic model has thousands of states.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .data import IOData
+from .embedding import (assemble_periodic, offsets, output_selector, periodic_difference, window_rank,
+                        window_scales)
+from .model import Window, WindowModel
+
+
+class HavokcModel(WindowModel):
+    """HAVOKc model: physical-window state-space (A B C D) plus its reduced form."""
+
+    def __init__(self, *args, window: Window, lift, project, Xi_A, Xi_B, **kw):
+        super().__init__(*args, window=window, **kw)
+        # lift: window = lift @ v ; project: v = project @ window (scaled units folded in)
+        self.extras = {"lift": np.asarray(lift), "project": np.asarray(project), "Xi_A": np.asarray(Xi_A),
+                       "Xi_B": np.asarray(Xi_B)}
+
+    @classmethod
+    def from_arrays(cls, A, B, C, D, dt, extras, meta, u_offset, y_offset):
+        from .model import Window as W
+        return cls(A, B, C, D, dt, window=W(**meta["window"]), lift=extras["lift"], project=extras["project"],
+                   Xi_A=extras["Xi_A"], Xi_B=extras["Xi_B"], meta=meta, u_offset=u_offset, y_offset=y_offset)
+
+    @property
+    def rank(self) -> int:
+        return self.extras["Xi_A"].shape[0]
+
+    def reduced(self):
+        """The reduced form as a LinearModel on the state [v, y-buffer, u-buffer]; its
+        initial state from a window state x is `reduce_state(x)`."""
+        from .model import LinearModel
+        w, e = self.window, self.extras
+        Ar, Br = e["Xi_A"], e["Xi_B"]
+        Cd = output_selector(Window(w.q, w.p, w.ny, w.nu)) @ e["lift"]
+        if w.period:
+            A, B, C, D = assemble_periodic(Ar, Br, Cd, w)
+        else:
+            A, B, C, D = Ar, Br, Cd, np.zeros((w.ny, w.nu))
+        return LinearModel(A, B, C, D, self.dt, {"method": "havokc-reduced"}, self.u_offset, self.y_offset)
+
+    def reduce_state(self, x: np.ndarray) -> np.ndarray:
+        nd = self.extras["project"].shape[1]
+        return np.concatenate([self.extras["project"] @ x[:nd], x[nd:]], axis=0)
+
+    # fast paths: the reduced form, vectorised
+    def predict(self, data: IOData, steps: int):
+        w, e = self.window, self.extras
+        ks, X = self.states(data)
+        ks, X = ks[ks + steps < data.n], X[:, ks + steps < data.n]
+        u, y = self.deviations(data)
+        nd = e["project"].shape[1]
+        V = e["project"] @ X[:nd]
+        P = w.period
+        for i in range(steps):
+            du = u[ks + i] - (u[ks + i - P] if P else 0.0)
+            V = e["Xi_A"] @ V + e["Xi_B"] @ du.T
+        Cd = (e["lift"][:w.ny]) @ V                      # newest entry of the (differenced) window
+        yhat = Cd.T if not P else Cd.T + y[ks + steps - P]   # steps < P: y_{k+steps-P} is measured
+        if P and steps >= P:
+            raise ValueError(f"prediction horizon {steps} >= period {P} samples")
+        return ks + steps, yhat + self.y_offset
+
+    def free_run(self, data: IOData):
+        w, e = self.window, self.extras
+        u, y = self.deviations(data)
+        k0 = w.first
+        nd = e["project"].shape[1]
+        v = e["project"] @ self.window.states(y, u, np.array([k0]))[:nd, 0]
+        P, n = w.period, data.n
+        Xa, Xb, Cy = e["Xi_A"], e["Xi_B"], e["lift"][:w.ny]
+        drive = (u[k0:n - 1] - u[k0 - P:n - 1 - P]) if P else u[k0:n - 1]
+        dy = np.empty((n - k0, w.ny))
+        dy[0] = y[k0] - (y[k0 - P] if P else 0.0)
+        for j in range(n - 1 - k0):
+            v = Xa @ v + Xb @ drive[j]
+            dy[j + 1] = Cy @ v
+        if not P:
+            out = dy
+        else:   # y_k = y_{k-P} + dy_k: measured values before k0, simulated after
+            ysim = np.concatenate([y[k0 - P:k0], np.empty((n - k0, w.ny))])
+            for j in range(n - k0):
+                ysim[P + j] = ysim[j] + dy[j]
+            out = ysim[P:]
+        return np.arange(k0, n), out + self.y_offset
+
+
+class HAVOKc:
+    """Identifier: HAVOKc(q, p, period, rank).fit(data) -> .model (HavokcModel).
+
+    q      output delays in the window (default: 2 x the input delays)
+    p      past-input delays (default: q - 1, exact for linear systems of order <= q)
+    period samples of the task period (0: none); the window is of period differences
+    rank   number of singular vectors kept (None: the rule above)
+    center subtract the training means (an operating point); off for data of a linear
+           system through the origin, where the means would add a spurious constant mode
+    """
+
+    method = "havokc"
+
+    def __init__(self, q: int = 50, p: int | None = None, period: int = 0, rank: int | None = None,
+                 center: bool = True):
+        if q < 1:
+            raise ValueError(f"q must be >= 1, got {q}")
+        self.q, self.p, self.period, self.rank = q, q - 1 if p is None else p, period, rank
+        self.center = center
+        self.model: HavokcModel | None = None
+
+    def fit(self, data: IOData) -> "HAVOKc":
+        t0 = time.perf_counter()
+        P = self.period
+        ny, nu = data.y.shape[1], data.u.shape[1]
+        window = Window(self.q, self.p, ny, nu, P)
+        flat = Window(self.q, self.p, ny, nu)            # the window of the (differenced) signals
+        if data.n < window.first + 10 * (self.q + self.p):
+            raise ValueError(f"{data.source}: {data.n} samples are too few for a window of "
+                             f"{self.q}+{self.p} delays{f' and period {P}' if P else ''}")
+        # periodic models need no offsets: the differences remove any constant
+        u_off, y_off = offsets(data, self.center and not P)
+        du = periodic_difference(data.u - u_off, P)
+        dy = periodic_difference(data.y - y_off, P)
+        su, sy = du.std(axis=0) + 1e-300, dy.std(axis=0) + 1e-300
+        ks = np.arange(flat.first, len(dy))
+        H = flat.states(dy / sy, du / su, ks)
+        U, S, Vt = np.linalg.svd(H, full_matrices=False)
+        r = self.rank or window_rank(H[:flat.q * ny], H[flat.q * ny:])
+        if not 1 <= r <= len(S):
+            raise ValueError(f"rank {r} outside 1..{len(S)}")
+        Ur, Sr, V = U[:, :r], S[:r], Vt[:r]
+        Z = np.vstack([V[:, :-1], (du[ks[:-1]] / su).T])
+        Xi = V[:, 1:] @ np.linalg.pinv(Z)
+        Xi_A, Xi_B = Xi[:, :r], Xi[:, r:] / su            # input back in its own units
+        scale = window_scales(flat, sy, su)
+        lift = scale[:, None] * (Ur * Sr)                 # window = lift @ v
+        project = (Ur / Sr).T / scale[None, :]            # v = project @ window
+        A_d, B_d = lift @ Xi_A @ project, lift @ Xi_B
+        C_d = output_selector(flat)
+        A, B, C, D = assemble_periodic(A_d, B_d, C_d, window) if P else (A_d, B_d, C_d, np.zeros((ny, nu)))
+        meta = {"method": self.method, "delays_output": self.q, "delays_input": self.p, "period_samples": P,
+                "rank": r, "rank_rule": "given" if self.rank else
+                "all past-input directions + Gavish-Donoho threshold on the output window",
+                "singular_values": S[:min(len(S), 200)].tolist(), "dt": data.dt,
+                "input_names": data.input_names, "output_names": data.output_names,
+                "training_data": data.source, "training_sha256": data.sha256(), "training_samples": data.n,
+                "fit_time_s": time.perf_counter() - t0}
+        self.model = HavokcModel(A, B, C, D, data.dt, window=window, lift=lift, project=project, Xi_A=Xi_A,
+                                 Xi_B=Xi_B, meta=meta, u_offset=u_off, y_offset=y_off)
+        return self
+
+    def predict(self, data: IOData, steps: int):
+        return self.model.predict(data, steps)
+
+    def simulate(self, data: IOData):
+        return self.model.free_run(data)

@@ -1,0 +1,257 @@
+"""Identified discrete-time linear models: x+ = A x + B u, y = C x + D u.
+
+Signals enter the model as deviations from `u_offset`, `y_offset`. Two kinds of state:
+
+* window models (HAVOKc, ARX, DMDc): the state is a fixed linear function of
+  measured history, laid out by a `Window`, so a controller builds it from
+  measurements and needs no observer;
+* latent models (ERA/OKID, N4SID): the state is estimated with the predictor
+  gain K stored with the model (x+ = A x + B u + K (y - C x - D u)).
+
+A model file (.npz) holds A B C D dt, the JSON string `meta`, and whatever the
+model class needs besides (offsets, window layout, K, reduced form).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+from .data import IOData
+
+
+@dataclass(frozen=True)
+class Window:
+    """Layout of a window state (newest first), ny outputs and nu inputs per sample.
+
+    period P = 0:  [y_k .. y_{k-q+1},  u_{k-1} .. u_{k-p}]
+    period P > 0:  [dy_k .. dy_{k-q+1}, du_{k-1} .. du_{k-p},  y_k .. y_{k-P+1},  u_{k-1} .. u_{k-P}]
+                   with dy_j = y_j - y_{j-P}, du_j = u_j - u_{j-P}
+    """
+
+    q: int
+    p: int
+    ny: int
+    nu: int
+    period: int = 0
+
+    @property
+    def dim(self) -> int:
+        return (self.q * self.ny + self.p * self.nu) + self.period * (self.ny + self.nu)
+
+    @property
+    def first(self) -> int:
+        """Earliest sample index k whose state the history determines."""
+        return max(self.q - 1, self.p) + self.period
+
+    def states(self, y: np.ndarray, u: np.ndarray, ks: np.ndarray) -> np.ndarray:
+        """States at sample indices ks (dim x len(ks)), from deviation signals y (N x ny), u (N x nu)."""
+        ks = np.asarray(ks)
+        P = self.period
+
+        def lagged(x, lags):
+            return np.concatenate([x[ks - j].T for j in lags], axis=0) if len(lags) else np.zeros((0, len(ks)))
+
+        if P == 0:
+            return np.vstack([lagged(y, range(self.q)), lagged(u, range(1, self.p + 1))])
+        dy = lambda j: y[ks - j].T - y[ks - j - P].T
+        du = lambda j: u[ks - j].T - u[ks - j - P].T
+        blocks = [dy(j) for j in range(self.q)] + [du(j) for j in range(1, self.p + 1)]
+        blocks += [y[ks - j].T for j in range(P)] + [u[ks - j].T for j in range(1, P + 1)]
+        return np.vstack(blocks)
+
+    def to_json(self) -> dict:
+        return {"q": self.q, "p": self.p, "ny": self.ny, "nu": self.nu, "period": self.period}
+
+
+class LinearModel:
+    """A state-space model with its offsets and metadata."""
+
+    kind = "latent"
+
+    def __init__(self, A, B, C, D, dt: float, meta: dict | None = None, u_offset=None, y_offset=None):
+        self.A, self.B, self.C, self.D = (np.atleast_2d(np.asarray(M, float)) for M in (A, B, C, D))
+        self.dt = float(dt)
+        self.meta = dict(meta or {})
+        self.u_offset = np.zeros(self.nu) if u_offset is None else np.asarray(u_offset, float).ravel()
+        self.y_offset = np.zeros(self.ny) if y_offset is None else np.asarray(y_offset, float).ravel()
+        # large window models are mostly shift registers: step them as sparse matrices
+        self._A = sp.csr_matrix(self.A) if self.nx > 200 and np.count_nonzero(self.A) < 0.1 * self.A.size else self.A
+
+    nx = property(lambda self: self.A.shape[0])
+    nu = property(lambda self: self.B.shape[1])
+    ny = property(lambda self: self.C.shape[0])
+
+    # -- conversions ----------------------------------------------------------------
+    def to_control(self):
+        """The model as a python-control StateSpace (deviation variables)."""
+        import control
+        return control.ss(self.A, self.B, self.C, self.D, self.dt)
+
+    def markov(self, n: int) -> np.ndarray:
+        """[D, CB, CAB, ...]: n Markov parameters, shape (n, ny, nu)."""
+        out, AkB = [self.D], self.B
+        for _ in range(n - 1):
+            out.append(self.C @ AkB)
+            AkB = self._A @ AkB
+        return np.array(out)
+
+    def eigenvalues(self) -> np.ndarray:
+        return np.linalg.eigvals(self.A)
+
+    def dominant_eigenvalues(self, order: int, length: int = 200) -> np.ndarray:
+        """Eigenvalues of the order-`order` balanced realisation (ERA) of this model's own
+        Markov parameters: the modes that dominate its input-output behaviour. A window
+        model's delay line adds near-nilpotent states whose eigenvalues are artefacts of
+        the realisation (and very sensitive); they drop out here."""
+        import control
+        YY = self.markov(2 * length + 2).transpose(1, 2, 0)
+        reduced, _ = control.eigensys_realization(YY, r=order, m=length, n=length)
+        return np.linalg.eigvals(np.asarray(reduced.A))
+
+    # -- states from data -------------------------------------------------------------
+    def deviations(self, data: IOData) -> tuple[np.ndarray, np.ndarray]:
+        return data.u - self.u_offset, data.y - self.y_offset
+
+    @property
+    def first(self) -> int:
+        """First sample whose state can be formed from the data before it."""
+        return int(self.meta.get("warmup", 0))
+
+    def states(self, data: IOData) -> tuple[np.ndarray, np.ndarray]:
+        """(ks, X): sample indices and the state at each, using measurements up to and
+        including y_k and inputs up to u_{k-1} (a filtered estimate for latent models)."""
+        u, y = self.deviations(data)
+        K = self.extras.get("K") if hasattr(self, "extras") else None
+        if K is None:
+            raise ValueError("latent model without predictor gain K cannot estimate its state")
+        x = np.zeros(self.nx)
+        X = np.empty((self.nx, data.n))
+        for k in range(data.n):
+            # measurement update with y_k, then store, then time update with u_k
+            e = y[k] - self.C @ x - self.D @ u[k]
+            xf = x + self.extras["Kf"] @ e
+            X[:, k] = xf
+            x = self.A @ x + self.B @ u[k] + K @ e
+        ks = np.arange(self.first, data.n)
+        return ks, X[:, ks]
+
+    # -- prediction and simulation -------------------------------------------------------
+    def predict(self, data: IOData, steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """steps-ahead prediction at every possible time: (indices k + steps, y_hat there).
+        Uses the state at k and the measured inputs u_k .. u_{k+steps-1}."""
+        ks, X = self.states(data)
+        ks, X = ks[ks + steps < data.n], X[:, ks + steps < data.n]
+        u, _ = self.deviations(data)
+        # C A^steps x_k + sum_i C A^(steps-1-i) B u_{k+i} + D u_{k+steps}
+        CA = [self.C]
+        for _ in range(steps):
+            CA.append(np.asarray((self._A.T @ CA[-1].T).T))
+        yhat = CA[steps] @ X
+        for i in range(steps):
+            yhat += (CA[steps - 1 - i] @ self.B) @ u[ks + i].T
+        yhat += self.D @ u[ks + steps].T
+        return ks + steps, yhat.T + self.y_offset
+
+    def simulate(self, u: np.ndarray, x0: np.ndarray) -> np.ndarray:
+        """Outputs for inputs u (N x nu, absolute) from state x0: y_0 .. y_{N-1}."""
+        du = np.asarray(u, float).reshape(len(u), -1) - self.u_offset
+        x = np.asarray(x0, float).copy()
+        Y = np.empty((len(du), self.ny))
+        A, B, C, D = self._A, self.B, self.C, self.D
+        for k in range(len(du)):
+            Y[k] = C @ x + D @ du[k]
+            x = A @ x + B @ du[k]
+        return Y + self.y_offset
+
+    def free_run(self, data: IOData) -> tuple[np.ndarray, np.ndarray]:
+        """Simulation from the state at the first usable sample with the measured inputs only."""
+        ks, X = self.states(data)
+        k0 = ks[0]
+        return np.arange(k0, data.n), self.simulate(data.u[k0:], X[:, 0])
+
+    # -- files ------------------------------------------------------------------------
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        extras = getattr(self, "extras", {})
+        meta = {**self.meta, "model_class": type(self).__name__}
+        np.savez_compressed(path, A=self.A, B=self.B, C=self.C, D=self.D, dt=np.float64(self.dt),
+                            meta=json.dumps(meta, default=float), u_offset=self.u_offset,
+                            y_offset=self.y_offset, **{f"x_{k}": v for k, v in extras.items()})
+        return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
+
+
+class LatentModel(LinearModel):
+    """State estimated with a steady-state predictor: K (time update) and Kf (measurement update)."""
+
+    kind = "latent"
+
+    def __init__(self, *args, K, Kf=None, **kw):
+        super().__init__(*args, **kw)
+        self.extras = {"K": np.atleast_2d(K), "Kf": np.atleast_2d(K if Kf is None else Kf)}
+        if Kf is None:   # one-step predictor gain only: take the filter gain A^-1 K if A is invertible
+            try:
+                self.extras["Kf"] = np.linalg.solve(self.A, self.extras["K"])
+            except np.linalg.LinAlgError:
+                self.extras["Kf"] = np.zeros_like(self.extras["K"])
+
+
+class WindowModel(LinearModel):
+    """State = a window of measured history (see Window): no observer needed."""
+
+    kind = "window"
+
+    def __init__(self, *args, window: Window, **kw):
+        super().__init__(*args, **kw)
+        self.window = window
+        self.meta["window"] = window.to_json()
+        self.extras = {}
+
+    @property
+    def first(self) -> int:
+        return self.window.first
+
+    def states(self, data: IOData):
+        u, y = self.deviations(data)
+        ks = np.arange(self.window.first, data.n)
+        return ks, self.window.states(y, u, ks)
+
+    def state_at(self, y_hist: np.ndarray, u_hist: np.ndarray) -> np.ndarray:
+        """State from the most recent history: y_hist ends with y_k, u_hist with u_{k-1}
+        (absolute values, oldest first, at least `window.first + 1` samples of y)."""
+        y = np.asarray(y_hist, float).reshape(len(y_hist), -1) - self.y_offset
+        u = np.asarray(u_hist, float).reshape(len(u_hist), -1) - self.u_offset
+        u = np.vstack([u, np.zeros((1, self.nu))])   # pad u_k (not part of the state)
+        n = len(y)
+        if n < self.window.first + 1 or len(u) != n:
+            raise ValueError(f"need {self.window.first + 1} samples of y and {self.window.first} of u "
+                             f"before now, got {len(y)} and {len(u) - 1}")
+        return self.window.states(y, u, np.array([n - 1]))[:, 0]
+
+
+def load_model(path: str | Path) -> LinearModel:
+    """Load a model saved by LinearModel.save (any method)."""
+    from .havokc import HavokcModel
+    path = Path(path)
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: not a model file: {e}") from None
+    for key in ("A", "B", "C", "D", "dt", "meta"):
+        if key not in z:
+            raise ValueError(f"{path}: model file lacks array {key!r}")
+    meta = json.loads(str(z["meta"]))
+    extras = {k[2:]: z[k] for k in z.files if k.startswith("x_")}
+    args = (z["A"], z["B"], z["C"], z["D"], float(z["dt"]))
+    kw = dict(meta=meta, u_offset=z["u_offset"], y_offset=z["y_offset"])
+    cls = meta.get("model_class", "LinearModel")
+    if cls == "HavokcModel":
+        return HavokcModel.from_arrays(*args, extras=extras, **kw)
+    if cls == "WindowModel":
+        return WindowModel(*args, window=Window(**meta["window"]), **kw)
+    if cls == "LatentModel":
+        return LatentModel(*args, K=extras["K"], Kf=extras.get("Kf"), **kw)
+    return LinearModel(*args, **kw)
