@@ -26,6 +26,7 @@ PYTHON_FMUS = {
     "Cobot": ROOT / "fmus" / "cobot_fmu.py",
     "Task": ROOT / "fmus" / "task_fmu.py",
     "Excitation": ROOT / "fmus" / "excitation_fmu.py",
+    "Lqr": ROOT / "fmus" / "lqr_fmu.py",
 }
 
 

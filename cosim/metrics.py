@@ -67,6 +67,9 @@ def scenario_metrics(result: np.ndarray, overrides: dict[str, str] | None = None
         out["F_sup_impulse_Ns"] = float(np.trapezoid(f, t))
     if "limit_active" in have:
         out["limit_active_fraction"] = float(np.mean(result[have["limit_active"]] > 0.5))
+    if "hand_x" in have:   # deviation from the starting pose: the operating point of Fig. 7
+        x = result[have["hand_x"]]
+        out["hand_x_rms_deviation_from_start_m"] = float(np.sqrt(np.mean((x - x[0]) ** 2)))
     if all(r in have for r in ("hand_x", "hand_z", "hand_x_ref", "hand_z_ref")):
         e = np.hypot(result[have["hand_x"]] - result[have["hand_x_ref"]],
                      result[have["hand_z"]] - result[have["hand_z_ref"]])

@@ -73,7 +73,8 @@ class LinearModel:
     kind = "latent"
 
     def __init__(self, A, B, C, D, dt: float, meta: dict | None = None, u_offset=None, y_offset=None):
-        self.A, self.B, self.C, self.D = (np.atleast_2d(np.asarray(M, float)) for M in (A, B, C, D))
+        # contiguous copies: the same bits in memory and on disk give the same BLAS rounding
+        self.A, self.B, self.C, self.D = (np.ascontiguousarray(np.atleast_2d(np.asarray(M, float))) for M in (A, B, C, D))
         self.dt = float(dt)
         self.meta = dict(meta or {})
         self.u_offset = np.zeros(self.nu) if u_offset is None else np.asarray(u_offset, float).ravel()

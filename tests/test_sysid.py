@@ -1,0 +1,235 @@
+"""System identification: exact recovery of linear systems, noise robustness, the two
+forms of HAVOKc, model files, the command line, and HAVOKc on the co-simulation data."""
+import json
+import subprocess
+import sys
+
+import control
+import numpy as np
+import pandas as pd
+import pytest
+from nfoursid.nfoursid import NFourSID
+
+from conftest import ROOT
+from models.sysid import ARX, ERA, HAVOKc, N4SID, IOData, load_csv, load_model, validation_figures
+
+
+def modal_system(n, seed):
+    """Random stable SISO system, D = 0, in modal form: poles with |z| in [0.6, 0.95],
+    pairwise at least 0.3 apart, residues of comparable size (0.5..1). Clustered or
+    fast, weakly excited poles are not identifiable to 1e-2 from 1 %-noisy data by
+    any method (all three consistent methods then agree on the same wrong value)."""
+    rng = np.random.default_rng(seed)
+    while True:
+        poles = []
+        while len(poles) < n:
+            if n - len(poles) >= 2 and rng.random() < 0.6:
+                r, th = rng.uniform(0.6, 0.95), rng.uniform(0.3, 2.8)
+                poles += [r * np.exp(1j * th), r * np.exp(-1j * th)]
+            else:
+                poles.append(rng.uniform(0.6, 0.95) * rng.choice([-1, 1]))
+        P = np.array(poles)
+        if (np.abs(P[:, None] - P[None, :]) + 9 * np.eye(n)).min() > 0.3:
+            break
+    A, B, C = np.zeros((n, n)), np.zeros((n, 1)), np.zeros((1, n))
+    i = 0
+    while i < n:
+        p, k = P[i], (2 if abs(P[i].imag) > 1e-12 else 1)
+        A[i:i + k, i:i + k] = [[p.real, p.imag], [-p.imag, p.real]] if k == 2 else p.real
+        B[i:i + k, 0] = rng.uniform(0.5, 1, k) * rng.choice([-1, 1], k)
+        C[0, i:i + k] = rng.uniform(0.5, 1, k) * rng.choice([-1, 1], k)
+        i += k
+    return A, B, C, P
+
+
+def lti_data(seed, noise, N=20000):
+    n = int(np.random.default_rng(seed).integers(2, 7))
+    A, B, C, poles = modal_system(n, seed)
+    rng = np.random.default_rng(100 + seed)
+    u = rng.normal(size=N)
+    _, y = control.forced_response(control.ss(A, B, C, 0, True), U=u)
+    y = np.asarray(y).ravel()
+    y = y + noise * np.std(y) * rng.normal(size=N)
+    markov = np.array([(C @ np.linalg.matrix_power(A, k) @ B).item() for k in range(20)])
+    return n, poles, markov, IOData(u, y, 1.0)
+
+
+def identifiers(n):
+    return {"havokc": HAVOKc(q=30, center=False), "era": ERA(order=n, lags=30),
+            "n4sid": N4SID(order=n, block_rows=15, center=False), "arx": ARX(n, n, center=False)}
+
+
+def errors(model, n, poles, markov):
+    dom = model.dominant_eigenvalues(n)
+    eig = max(min(abs(p - d) for d in dom) / abs(p) for p in poles)
+    mk = model.markov(21)[1:, 0, 0]
+    return eig, float(np.max(np.abs(mk - markov)) / np.max(np.abs(markov)))
+
+
+SEEDS = range(6)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_noise_free_lti_recovered_exactly(seed):
+    """Eigenvalues (relative) and the first 20 Markov parameters (relative to the
+    largest) within 1e-6; for the window models (HAVOKc, ARX) the eigenvalues are the
+    dominant ones, those of the order-n balanced realisation of the model's response."""
+    n, poles, markov, data = lti_data(seed, 0.0)
+    for name, idf in identifiers(n).items():
+        eig, mk = errors(idf.fit(data).model, n, poles, markov)
+        assert eig < 1e-6 and mk < 1e-6, f"{name}: eigenvalues {eig:.1e}, Markov {mk:.1e}"
+
+
+def test_one_percent_output_noise():
+    """1 % output noise, 20000 samples: ERA, N4SID and HAVOKc within 1e-2; ARX is biased
+    (errors in the regressors) and the test reports by how much."""
+    worst = {}
+    for seed in SEEDS:
+        n, poles, markov, data = lti_data(seed, 0.01)
+        for name, idf in identifiers(n).items():
+            e = errors(idf.fit(data).model, n, poles, markov)
+            worst[name] = np.maximum(worst.get(name, (0.0, 0.0)), e)
+    print("\nworst over 6 systems at 1 % output noise (eigenvalue rel., Markov rel.):")
+    for name, (eig, mk) in worst.items():
+        print(f"  {name:7s} {eig:.2e} {mk:.2e}")
+    for name in ("havokc", "era", "n4sid"):
+        assert worst[name][0] < 1e-2 and worst[name][1] < 1e-2, (name, worst[name])
+    assert worst["arx"][0] > 5 * worst["havokc"][0], "ARX should show its noise bias"
+
+
+def test_n4sid_agrees_with_nfoursid():
+    n, poles, markov, data = lti_data(3, 0.0, N=5000)
+    ours = N4SID(order=n, block_rows=10, center=False).fit(data).model
+    df = pd.DataFrame({"y": data.y[:, 0], "u": data.u[:, 0]})
+    sid = NFourSID(df, output_columns=["y"], input_columns=["u"], num_block_rows=10)
+    sid.subspace_identification()
+    theirs, _ = sid.system_identification(rank=n)
+    e_ours = np.sort_complex(np.linalg.eigvals(ours.A))
+    e_theirs = np.sort_complex(np.linalg.eigvals(theirs.a))
+    assert np.max(np.abs(e_ours - e_theirs)) < 1e-4
+    assert np.max(np.abs(np.sort_complex(poles) - e_ours)) < 1e-9
+
+
+@pytest.mark.parametrize("period", [0, 40])
+def test_havokc_physical_and_reduced_forms_predict_identically(period):
+    rng = np.random.default_rng(7)
+    N = 3000
+    t = np.arange(N)
+    u = rng.normal(size=N) + np.sin(2 * np.pi * t / 40)
+    _, y = control.forced_response(control.ss(*modal_system(4, 1)[:3], 0, True), U=u)
+    y = np.asarray(y).ravel() + 0.5 * np.sin(2 * np.pi * t / 40 + 1) + 0.01 * rng.normal(size=N)
+    data = IOData(u, y, 0.01)
+    model = HAVOKc(q=20, p=20, period=period).fit(data).model
+    red = model.reduced()
+    ks, X = model.states(data)
+    x0 = X[:, 0]
+    y_phys = model.simulate(data.u[ks[0]:], x0)
+    y_red = red.simulate(data.u[ks[0]:], model.reduce_state(x0))
+    assert np.max(np.abs(y_phys[1:] - y_red[1:])) < 1e-9 * np.max(np.abs(y_phys))
+    # and the vectorised fast paths agree with the plain state-space recursion
+    k_f, y_fast = model.free_run(data)
+    assert np.max(np.abs(y_fast[1:] - y_phys[1:])) < 1e-9 * np.max(np.abs(y_phys))
+    k_p, y_pred = model.predict(data, 10)
+    k_g, y_gen = super(type(model), model).predict(data, 10)
+    assert np.array_equal(k_p, k_g) and np.max(np.abs(y_pred - y_gen)) < 1e-9 * np.max(np.abs(y_gen))
+
+
+@pytest.mark.parametrize("method", ["havokc", "era", "n4sid", "arx", "dmdc"])
+def test_saved_model_predicts_identically(tmp_path, method):
+    from models.sysid import METHODS
+    n, _, _, data = lti_data(2, 0.01, N=4000)
+    idf = METHODS[method]()
+    if method == "havokc":
+        idf = HAVOKc(q=20, period=0)
+    model = idf.fit(data).model
+    path = model.save(tmp_path / f"{method}.npz")
+    back = load_model(path)
+    z = np.load(path)
+    for key in ("A", "B", "C", "D", "dt", "meta"):
+        assert key in z.files
+    meta = json.loads(str(z["meta"]))
+    assert meta["method"] == method and len(meta["training_sha256"]) == 64
+    for steps in (1, 5):
+        assert np.array_equal(model.predict(data, steps)[1], back.predict(data, steps)[1])
+    assert np.array_equal(model.free_run(data)[1], back.free_run(data)[1])
+    assert back.to_control().nstates == model.nx
+
+
+def write_csv(path, t, cols):
+    with open(path, "w") as f:
+        f.write(",".join(f'"{c}"' for c in ["time", *cols]) + "\n")
+        np.savetxt(f, np.column_stack([t, *cols.values()]), delimiter=",", fmt="%.17g")
+
+
+def cosim(*args):
+    return subprocess.run([sys.executable, "-m", "cosim", *args], capture_output=True, text=True, cwd=ROOT)
+
+
+def test_cli_identify_and_validate(tmp_path):
+    n, _, _, data = lti_data(4, 0.01, N=6000)
+    t = np.arange(data.n) * 0.001
+    write_csv(tmp_path / "train.csv", t, {"Cobot.F_demand": data.u[:, 0], "Task.M1_meas": data.y[:, 0]})
+    model = tmp_path / "m.npz"
+    p = cosim("identify", str(tmp_path / "train.csv"), "--input", "Cobot.F_demand", "--output", "Task.M1_meas",
+              "--method", "havokc", "--dt", "0.001", "--delays", "20", "--out", str(model))
+    assert p.returncode == 0, p.stderr
+    p = cosim("validate", str(model), str(tmp_path / "train.csv"), "--json", str(tmp_path / "v.json"),
+              "--plot", str(tmp_path / "v.png"), "--horizon", "0.01")
+    assert p.returncode == 0, p.stderr
+    v = json.loads((tmp_path / "v.json").read_text())
+    assert {"fit_1step", "fit_horizon", "fit_freerun"} <= v.keys() and v["horizon_steps"] == 10
+    assert v["fit_1step"] > 95 and (tmp_path / "v.png").stat().st_size > 10_000
+    # an existing model is not overwritten silently
+    p = cosim("identify", str(tmp_path / "train.csv"), "--input", "Cobot.F_demand", "--output", "Task.M1_meas",
+              "--method", "arx", "--dt", "0.001", "--out", str(model))
+    assert p.returncode == 2 and "--force" in p.stderr
+
+
+def test_cli_refuses_nonuniform_sampling_and_unknown_columns(tmp_path):
+    t = np.cumsum(np.r_[0.0, np.full(999, 0.001)])
+    t[500:] += 0.0004
+    write_csv(tmp_path / "odd.csv", t, {"u": np.sin(t), "y": np.cos(t)})
+    args = ["identify", str(tmp_path / "odd.csv"), "--input", "u", "--output", "y", "--method", "arx",
+            "--dt", "0.001", "--out", str(tmp_path / "m.npz")]
+    p = cosim(*args)
+    assert p.returncode == 2 and "not uniform" in p.stderr and "--resample" in p.stderr and "odd.csv" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+    p = cosim(*args, "--resample")
+    assert p.returncode == 0, p.stderr
+    p = cosim("identify", str(tmp_path / "odd.csv"), "--input", "F", "--output", "y", "--method", "arx",
+              "--out", str(tmp_path / "m2.npz"))
+    assert p.returncode == 2 and "no column 'F'" in p.stderr
+
+
+@pytest.fixture(scope="module")
+def sysid_runs(project_fmus, tmp_path_factory):
+    from cosim.runner import run_scenario
+    out = tmp_path_factory.mktemp("sysid")
+    run_scenario("sysid", out / "train", plots=False)
+    run_scenario("sysid_val", out / "val", plots=False)
+    return out
+
+
+def test_havokc_on_the_cosimulation_data(sysid_runs):
+    """The headline: trained on `sysid`, validated on `sysid_val` (another PRBS, +0.5 kg
+    payload): 0.5 s-ahead fit >= 90 %, free-run fit >= 80 % (the issue's goals)."""
+    train = load_csv(sysid_runs / "train" / "results.csv", ["Cobot.F_demand"], ["Task.M1_meas"]).resampled(0.01)
+    val = load_csv(sysid_runs / "val" / "results.csv", ["Cobot.F_demand"], ["Task.M1_meas"]).resampled(0.01)
+    model = HAVOKc(q=50, p=50, period=600).fit(train).model
+    f = validation_figures(model, val, 0.5)
+    assert f["fit_horizon"] >= 90 and f["fit_freerun"] >= 80, f
+
+
+def test_lqr_closed_loop_stable_and_attenuates(project_fmus):
+    """Fig. 7: the discrete LQR's closed loop is stable, and the RMS of the hand-x
+    deviation from the operating point drops by >= 80 % against the free arm."""
+    from cosim.runner import run_scenario
+    from models.lqr import design_lqr
+    d = design_lqr()
+    assert np.max(np.abs(d.closed_loop_eigenvalues)) < 1.0 and np.max(np.abs(d.open_loop_eigenvalues)) > 0.98
+    s_free, free = run_scenario("fig7_free", None)
+    s_lqr, lqr = run_scenario("fig7_lqr", None)
+    r_free = s_free["metrics"]["hand_x_rms_deviation_from_start_m"]
+    r_lqr = s_lqr["metrics"]["hand_x_rms_deviation_from_start_m"]
+    assert r_lqr <= 0.2 * r_free, (r_free, r_lqr)
+    assert abs(free["Arm.x_hand"][0] - lqr["Arm.x_hand"][0]) < 1e-12
