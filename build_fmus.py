@@ -6,6 +6,11 @@ the `models` package and of `fmus/fmu_base.py`, and the requirements.txt that
 `pythonfmu deploy` installs into the host interpreter. A build fails if fmpy's
 validation finds any problem.
 
+The controllers need a surrogate model: after the plant FMUs, the `sysid`
+scenario is run with them and HAVOKc identifies the default model
+(build/models/mpc_model.npz), which the Controller FMU bundles and the
+C-source ControllerC compiles in.
+
     python build_fmus.py [--out build/fmus] [NAME ...]
 """
 from __future__ import annotations
@@ -27,7 +32,14 @@ PYTHON_FMUS = {
     "Task": ROOT / "fmus" / "task_fmu.py",
     "Excitation": ROOT / "fmus" / "excitation_fmu.py",
     "Lqr": ROOT / "fmus" / "lqr_fmu.py",
+    "Playback": ROOT / "fmus" / "playback_fmu.py",
+    "Controller": ROOT / "fmus" / "controller_fmu.py",
 }
+NEEDS_MODEL = {"Controller"}
+MODEL_DIR = ROOT / "build" / "models"
+# the default surrogate: HAVOKc with the task period, from the sysid experiment
+MODEL_IDENTIFY = ["--input", "Cobot.F_demand", "--output", "Task.M1_meas", "--method", "havokc", "--dt", "0.01",
+                  "--delays", "50", "--period", "6"]
 
 
 def _stage(tmp: Path) -> list[Path]:
@@ -44,6 +56,33 @@ def _stage(tmp: Path) -> list[Path]:
 def build_python_fmu(script: Path, out: Path, project_files: list[Path]) -> Path:
     from pythonfmu.builder import FmuBuilder
     return FmuBuilder.build_FMU(script, dest=out, project_files=project_files)
+
+
+def identify_default_model(fmu_dir: Path) -> Path:
+    """Run `sysid` with the FMUs in fmu_dir and identify the controllers' surrogate."""
+    import subprocess
+    MODEL_DIR.mkdir(parents=True, exist_ok=True)
+    scenario = MODEL_DIR / "sysid_build.toml"
+    slots = ["Arm", "Muscles", "Cobot", "Task", "Excitation"]
+    scenario.write_text(_sysid_with_fmus(fmu_dir, slots))
+    run = [sys.executable, "-m", "cosim"]
+    results = MODEL_DIR / "sysid"
+    subprocess.run(run + ["run", str(scenario), "--out", str(results), "--force", "--quiet", "--no-plots"],
+                   check=True, cwd=ROOT)
+    model = MODEL_DIR / "mpc_model.npz"
+    subprocess.run(run + ["identify", str(results / "results.csv"), *MODEL_IDENTIFY, "--out", str(model),
+                          "--force"], check=True, cwd=ROOT)
+    return model
+
+
+def _sysid_with_fmus(fmu_dir: Path, slots: list[str]) -> str:
+    """The sysid scenario file with every slot pointing at fmu_dir."""
+    text = (ROOT / "cosim" / "scenarios" / "sysid.toml").read_text()
+    text = text.replace('system = "../systems/teststand.toml"', f'system = "{ROOT / "cosim" / "systems" / "teststand.toml"}"')
+    text = text.replace('Excitation = { fmu = "../../build/fmus/Excitation.fmu", step = 0.002 }',
+                        "\n".join(f'{s} = {{ fmu = "{fmu_dir / (s + ".fmu")}"{", step = 0.002" if s == "Excitation" else ""} }}'
+                                  for s in slots))
+    return text
 
 
 INTERFACE_DOC = ROOT / "docs" / "interfaces.md"
@@ -92,10 +131,19 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     failed = False
     built = []
+    names = args.names or list(PYTHON_FMUS)
     with tempfile.TemporaryDirectory(prefix="exocosim_stage_") as tmp:
         project_files = _stage(Path(tmp))
-        for name in args.names or PYTHON_FMUS:
-            fmu = build_python_fmu(PYTHON_FMUS[name], args.out, project_files)
+        model = None
+        for name in names:
+            extra = []
+            if name in NEEDS_MODEL:
+                if model is None:
+                    model = identify_default_model(args.out)
+                staged = Path(tmp) / "mpc_model.npz"
+                shutil.copy2(model, staged)
+                extra = [staged]
+            fmu = build_python_fmu(PYTHON_FMUS[name], args.out, project_files + extra)
             built.append(fmu)
             problems = validate(fmu)
             if problems:

@@ -75,6 +75,7 @@ class Scenario:
     record_every: int
     events: list[Event]
     metrics: dict[str, str] = field(default_factory=dict)
+    metrics_from: float = 0.0                   # s: metrics ignore what comes before (warm-up)
 
     def step_multiple(self, component: str) -> int:
         spec = self.components[component]
@@ -163,7 +164,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     doc.check_keys({"scenario", "components", "connections", "parameters", "events", "metrics"})
     sc = doc.table("scenario")
     sc.check_keys({"name", "description", "system", "start", "stop", "step", "coupling", "seed", "record",
-                   "record_every", "order", "init_order"})
+                   "record_every", "order", "init_order", "metrics_from"})
 
     components: dict[str, ComponentSpec] = {}
     connections: dict[tuple[str, str], Connection] = {}
@@ -241,7 +242,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                     system_path=system_path, components=components, init_order=init_order,
                     connections=list(connections.values()), parameters=parameters, start=start, stop=stop,
                     step=step, coupling=coupling, seed=sc.get("seed", int, 0), record=record,
-                    record_every=record_every, events=events, metrics=metrics)
+                    record_every=record_every, events=events, metrics=metrics,
+                    metrics_from=sc.get("metrics_from", float, start))
 
 
 def _is_multiple(x: float, step: float) -> bool:

@@ -79,7 +79,9 @@ def make_summary(scenario, master: Master, outcome: RunOutcome, result) -> dict:
         "warnings": outcome.warnings,
         "events_applied": getattr(getattr(master, "events", None), "applied", []),
         "error": None,
-        "metrics": scenario_metrics(result, scenario.metrics) if result is not None else {},
+        "metrics_from": scenario.metrics_from,
+        "metrics": (scenario_metrics(result[result["time"] >= scenario.metrics_from - 1e-12], scenario.metrics)
+                    if result is not None else {}),
     }
     if outcome.error is not None:
         e = outcome.error

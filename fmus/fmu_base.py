@@ -62,7 +62,8 @@ class Port:
     name: str
     causality: str            # "parameter", "input" or "output"
     start: float | int | bool | str
-    unit: str = ""            # Real ports only; "1" for dimensionless
+    unit: str = ""            # Real ports: an SI unit of UNITS, "1" for dimensionless, None for
+                              # "the unit of whatever signal it carries" (no unit declared)
     description: str = ""
     tunable: bool = False     # parameters only: may change between steps
 
@@ -75,7 +76,7 @@ class Port:
             raise TypeError(f"port {self.name}: start must be bool, int, float or str, got {self.pytype.__name__}")
         if self.causality not in ("parameter", "input", "output"):
             raise ValueError(f"port {self.name}: unknown causality {self.causality!r}")
-        if self.pytype is float and self.unit not in UNITS:
+        if self.pytype is float and self.unit is not None and self.unit not in UNITS:
             raise ValueError(f"port {self.name}: unit {self.unit!r} is not in fmu_base.UNITS")
         if not self.description:
             raise ValueError(f"port {self.name}: every port needs a description")
@@ -234,7 +235,7 @@ class PortSlave(Fmi2Slave):
         for sv in root.find("ModelVariables"):
             port = by_name[sv.get("name")]
             real = sv.find("Real")
-            if real is not None:
+            if real is not None and port.unit is not None:
                 real.set("unit", port.unit)
                 if port.unit not in used_units:
                     used_units.append(port.unit)

@@ -7,7 +7,9 @@ import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
 
-NAMES = ["Arm", "Muscles", "Cobot", "Task"]
+NAMES = ["Arm", "Muscles", "Cobot", "Task", "Excitation", "Lqr", "Playback", "Controller"]
+# ports that carry whatever signal they are given declare no unit
+UNITLESS = {("Playback", "y"), ("Playback", "offset")}
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -22,7 +24,7 @@ def test_ports_declare_units_and_descriptions(project_fmus, name):
     assert md.coSimulation.canHandleVariableCommunicationStepSize
     for v in md.modelVariables:
         assert v.description, f"{name}.{v.name} has no description"
-        if v.type == "Real":
+        if v.type == "Real" and (name, v.name) not in UNITLESS:
             assert v.unit in units, f"{name}.{v.name}: unit {v.unit!r} not declared"
     with zipfile.ZipFile(project_fmus / f"{name}.fmu") as z:
         files = z.namelist()

@@ -1,0 +1,61 @@
+"""Controller FMU: HAVOK-MPC of the shoulder torque through the cobot's force (models.mpc).
+
+The master may step it faster than its sample period (e.g. at the arm's 1 ms):
+it averages M1_meas over each sample period, as the surrogate was identified
+from block means, decides a command at every sample instant and holds F_cmd.
+"""
+from pathlib import Path
+
+from fmus.fmu_base import PortSlave, input_port, output, parameter
+from models.mpc import MpcSettings, SampledMPC
+from models.sysid import load_model
+
+S = MpcSettings
+BUNDLED_MODEL = "mpc_model.npz"   # placed in resources/ by build_fmus.py
+
+PORTS = (
+    parameter("model_file", "", "", "surrogate model (.npz from cosim identify); empty = the bundled one"),
+    parameter("sample_period", 0.01, "s", "controller sample period; must equal the model's sample period"),
+    parameter("horizon", S.horizon, "s", "prediction horizon"),
+    parameter("n_moves", S.n_moves, "", "free (blocked) command moves over the horizon"),
+    parameter("q_track", S.q_track, "1", "weight of the torque tracking error, per (N.m)^2"),
+    parameter("r_move", S.r_move, "1", "weight of command changes, per N^2"),
+    parameter("F_cap", S.F_cap, "N", "largest force command (the cobot's cap)"),
+    parameter("rate_limit", S.rate_limit, "N/s", "command rate limit"),
+    parameter("M1_min", S.y_min, "N.m", "soft lower bound of the predicted shoulder torque"),
+    parameter("M1_max", S.y_max, "N.m", "soft upper bound of the predicted shoulder torque"),
+    parameter("soft_points", S.soft_points, "", "horizon points carrying the soft torque bounds"),
+    input_port("M1_meas", 0.0, "N.m", "measured shoulder torque"),
+    input_port("M1_ref", -3.0, "N.m", "shoulder torque reference (constant)"),
+    output("F_cmd", "N", "support force command for the cobot, in [0, F_cap]"),
+    output("status", "", "0 ok, 1 warming up (window not yet full), 2 solver failed, 3 input not finite",
+           start=1),
+    output("solve_time", "s", "wall time of the last MPC solve"),
+)
+
+
+def settings_from(values, idx) -> MpcSettings:
+    v, i = values, idx
+    return MpcSettings(horizon=v[i.horizon], n_moves=v[i.n_moves], q_track=v[i.q_track], r_move=v[i.r_move],
+                       F_cap=v[i.F_cap], rate_limit=v[i.rate_limit], y_min=v[i.M1_min], y_max=v[i.M1_max],
+                       soft_points=v[i.soft_points])
+
+
+class Controller(PortSlave):
+    description = ("HAVOK-MPC: linear MPC on the identified HAVOKc surrogate (state = window of measurements, "
+                   "no observer), QP by casadi qrqp; commands the cobot's support force to hold M1 at M1_ref")
+    ports = PORTS
+
+    def setup(self):
+        v, i = self.values, self.idx
+        path = v[i.model_file] or str(Path(self.resources) / BUNDLED_MODEL)
+        model = load_model(path)
+        if abs(model.dt - v[i.sample_period]) > 1e-9:
+            raise ValueError(f"sample_period {v[i.sample_period]} s differs from the model's {model.dt} s ({path})")
+        self.control = SampledMPC(model, settings_from(v, i), t0=self.time)
+        v[i.status] = int(self.control.status)
+
+    def step(self, t, dt):
+        v, i = self.values, self.idx
+        v[i.F_cmd] = self.control.step(t, v[i.M1_meas], v[i.M1_ref])
+        v[i.status], v[i.solve_time] = int(self.control.status), self.control.mpc.solve_time

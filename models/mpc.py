@@ -1,0 +1,291 @@
+"""Linear MPC of the shoulder torque through the cobot's support force, on an
+identified window model (paper, Sect. 6, Fig. 5 closed-loop branch).
+
+The model's state is the window of measured history (models/sysid), so the
+controller needs no observer. At sample k the controller knows the window x_k
+and the command u_k it decided one sample earlier (the computation delay); it
+decides the commands from k+1 on. Over the horizon of N samples the prediction
+is linear in the blocked future commands U_b (n_moves values, each held
+N/n_moves samples):
+
+    y_hat = y_off + Phi (A x_k + B (u_k - u_off)) + Gamma (M U_b - u_off)
+
+with Phi = [C A^j], Gamma the Toeplitz matrix of Markov parameters and M the
+blocking matrix. The QP, in z = [U_b, s]:
+
+    min  q_track |y_hat - r|^2 + r_move |D U_b - e1 u_prev|^2 + w_slack s^2 + w_slack_l1 s
+    s.t. 0 <= U_b <= F_cap                                  (the support only pushes)
+         |D U_b - e1 u_prev| <= du_max                       (rate limit per sample)
+         y_min - s <= y_hat(block ends) <= y_max + s, s >= 0  (soft output bounds)
+
+is built once as a casadi Function around the qrqp solver (dense active set,
+code-generated as self-contained C for the PLC FMU), warm-started from the
+previous solution. A safety layer clips whatever comes out to the limits and
+the rate; if the solver fails or an input is not finite, the command ramps the
+last safe value to zero at the rate limit and `status` says why.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from enum import IntEnum
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from .sysid.model import WindowModel
+
+
+class MpcStatus(IntEnum):
+    OK = 0
+    WARMING_UP = 1        # not yet enough history for the model's window: command 0
+    SOLVER_FAILED = 2     # ramping the last safe command to zero
+    INPUT_NOT_FINITE = 3  # ramping the last safe command to zero
+
+
+@dataclass
+class MpcSettings:
+    horizon: float = 0.5         # s, prediction horizon
+    n_moves: int = 10            # free moves (blocked) over the horizon
+    q_track: float = 1.0         # 1/(N*m)^2, torque tracking weight
+    r_move: float = 1e-3         # 1/N^2, weight of command changes
+    F_cap: float = 150.0         # N, upper force limit (ISO/TS 15066, upper arm)
+    rate_limit: float = 2000.0   # N/s, command rate limit (the cobot's)
+    y_min: float = -30.0         # N*m, soft bounds on the predicted torque
+    y_max: float = 30.0
+    w_slack: float = 1e4         # weights of the bound violation
+    w_slack_l1: float = 1e3
+    soft_points: int = 5         # horizon points where the soft output bounds are imposed
+
+    def check(self, dt: float) -> None:
+        n = round(self.horizon / dt)
+        if n < 1:
+            raise ValueError(f"horizon {self.horizon} s is shorter than the model's sample period {dt} s")
+        if not 1 <= self.n_moves <= n:
+            raise ValueError(f"n_moves must lie in 1..{n} (the horizon in samples), got {self.n_moves}")
+        for name in ("q_track", "F_cap", "rate_limit"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.r_move >= 0:
+            raise ValueError(f"r_move must be >= 0, got {self.r_move}")
+        if not self.y_min < self.y_max:
+            raise ValueError(f"y_min {self.y_min} must be below y_max {self.y_max}")
+
+
+def prediction_matrices(model: WindowModel, N: int):
+    """Phi (N x nx, sparse rows C A^j, j = 1..N) and Gamma (N x N, Gamma[j, i] = C A^(j-1-i) B)."""
+    A = sp.csr_matrix(model.A)
+    rows, CA = [], sp.csr_matrix(model.C)
+    markov = []
+    for j in range(N):
+        markov.append(float((CA @ model.B)[0, 0]))
+        CA = CA @ A
+        CA.eliminate_zeros()
+        rows.append(CA)
+    Phi = sp.vstack(rows).tocsr()
+    Phi.sort_indices()   # casadi wants sorted indices
+    Gamma = np.zeros((N, N))
+    for j in range(N):
+        Gamma[j, :j + 1] = markov[j::-1]
+    return Phi, Gamma
+
+
+class SurrogateMPC:
+    """MPC on a single-input single-output window model; `step` gives one command."""
+
+    def __init__(self, model: WindowModel, settings: MpcSettings = MpcSettings()):
+        if model.kind != "window":
+            raise ValueError("the MPC needs a window model (HAVOKc, ARX or DMDc): its state is measured history")
+        if model.nu != 1 or model.ny != 1:
+            raise ValueError(f"the MPC needs one input and one output, the model has {model.nu} and {model.ny}")
+        settings.check(model.dt)
+        self.model, self.s = model, settings
+        self.dt = model.dt
+        self.N = N = round(settings.horizon / model.dt)
+        self.n_moves = nm = settings.n_moves
+        Phi, Gamma = prediction_matrices(model, N)
+        block = np.minimum(np.arange(N) * nm // N, nm - 1)
+        M = np.zeros((N, nm))
+        M[np.arange(N), block] = 1.0
+        k = min(settings.soft_points, N)   # spread over the horizon, last point included
+        self.soft_rows = np.unique(np.round(np.linspace(N / k, N, k)).astype(int) - 1)
+        self.Phi, self.G = Phi, Gamma @ M
+        self.e_off = float(model.y_offset[0]) - Gamma @ np.full(N, float(model.u_offset[0]))
+        self._build(Phi)
+        self.reset()
+
+    # -- the QP as one casadi Function (also what is code-generated for the PLC) --------
+    def _build(self, Phi):
+        N, nm = self.N, self.n_moves
+        G, nz = ca.DM(self.G), nm + 1
+        D = np.eye(nm) - np.eye(nm, k=-1)
+        x = ca.MX.sym("x", self.model.nx)                # window state (deviations)
+        r = ca.MX.sym("r")                              # torque reference
+        u_prev = ca.MX.sym("u_prev")                    # last applied command
+        w = ca.MX.sym("w", 8)                           # q_track, r_move, F_cap, du_max, y_min, y_max, w_s, w_l1
+        ns = len(self.soft_rows)
+        z0, lam_x0, lam_a0 = ca.MX.sym("z0", nz), ca.MX.sym("lam_x0", nz), ca.MX.sym("lam_a0", nm + 2 * ns)
+        q, rm, F_cap, du, y_lo, y_hi, ws, wl = (w[i] for i in range(8))
+        # one step with the command already decided, then the horizon: Phi A x + Phi B u_prev
+        PhiA = (Phi @ sp.csr_matrix(self.model.A)).tocsr()
+        PhiA.eliminate_zeros()
+        PhiA.sort_indices()
+        PhiB = np.asarray(Phi @ self.model.B).ravel()
+        # CSR arrays of PhiA are the CSC arrays of its transpose: casadi keeps it sparse (C code too)
+        PhiAT = ca.DM(ca.Sparsity(PhiA.shape[1], PhiA.shape[0], PhiA.indptr.tolist(), PhiA.indices.tolist()),
+                      PhiA.data)
+        u_dev = u_prev - float(self.model.u_offset[0])
+        free = ca.mtimes(PhiAT.T, x) + ca.DM(PhiB) * u_dev + ca.DM(self.e_off)   # torque with U_b = 0
+        e0 = free - r
+        GtG, DtD = ca.DM(self.G.T @ self.G), ca.DM(D.T @ D)
+        H = ca.blockcat([[2 * (q * GtG + rm * DtD), ca.DM.zeros(nm, 1)], [ca.DM.zeros(1, nm), 2 * ws]])
+        e1 = np.zeros(nm)
+        e1[0] = 1.0
+        g = ca.vertcat(2 * (q * ca.mtimes(G.T, e0) - rm * u_prev * ca.DM(D.T @ e1)), wl)
+        Gs = self.G[self.soft_rows]
+        A = ca.DM(np.block([[D, np.zeros((nm, 1))], [Gs, -np.ones((ns, 1))], [Gs, np.ones((ns, 1))]]))
+        ys = free[self.soft_rows.tolist()]
+        lba = ca.vertcat(-du + u_prev * ca.DM(e1), -ca.inf * ca.DM.ones(ns), y_lo - ys)
+        uba = ca.vertcat(du + u_prev * ca.DM(e1), y_hi - ys, ca.inf * ca.DM.ones(ns))
+        lbx = ca.DM.zeros(nz)
+        ubx = ca.vertcat(F_cap * ca.DM.ones(nm), ca.inf)
+        qp = ca.conic("mpc_qp", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
+                      {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": True,
+                       "max_iter": 200})
+        sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=z0, lam_x0=lam_x0, lam_a0=lam_a0)
+        self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0, lam_x0, lam_a0],
+                                    [sol["x"], sol["lam_x"], sol["lam_a"], free],
+                                    ["x", "r", "u_prev", "w", "z0", "lam_x0", "lam_a0"],
+                                    ["z", "lam_x", "lam_a", "y_free"])
+
+    def weights(self) -> np.ndarray:
+        s = self.s
+        return np.array([s.q_track, s.r_move, s.F_cap, s.rate_limit * self.dt, s.y_min, s.y_max, s.w_slack,
+                         s.w_slack_l1])
+
+    # -- running -------------------------------------------------------------------
+    def reset(self) -> None:
+        nm = self.n_moves
+        self.u_last = 0.0
+        self.z, self.lam_x, self.lam_a = np.zeros(nm + 1), np.zeros(nm + 1), np.zeros(nm + 2 * len(self.soft_rows))
+        self.status = MpcStatus.WARMING_UP
+        self.solve_time = 0.0
+
+    def _ramp_down(self, status: MpcStatus) -> float:
+        self.status = status
+        self.u_last = max(0.0, self.u_last - self.s.rate_limit * self.dt)
+        self.z[:] = self.u_last
+        self.z[-1] = 0.0
+        return self.u_last
+
+    def step(self, x: np.ndarray | None, r: float) -> float:
+        """Command for the next sample from the window state x_k (None: history too short);
+        the command of the previous call is the one applied now."""
+        if x is None:
+            self.status = MpcStatus.WARMING_UP
+            self.u_last = max(0.0, self.u_last - self.s.rate_limit * self.dt)
+            return self.u_last
+        if not (math.isfinite(r) and np.all(np.isfinite(x))):
+            return self._ramp_down(MpcStatus.INPUT_NOT_FINITE)
+        t0 = time.perf_counter()
+        try:
+            z, lam_x, lam_a, _ = self.function(x, r, self.u_last, self.weights(), self.z, self.lam_x, self.lam_a)
+            z = np.asarray(z).ravel()
+        except RuntimeError:
+            self.solve_time = time.perf_counter() - t0
+            return self._ramp_down(MpcStatus.SOLVER_FAILED)
+        self.solve_time = time.perf_counter() - t0
+        if not np.all(np.isfinite(z)):
+            return self._ramp_down(MpcStatus.SOLVER_FAILED)
+        self.z, self.lam_x, self.lam_a = z, np.asarray(lam_x).ravel(), np.asarray(lam_a).ravel()
+        self.status = MpcStatus.OK
+        du = self.s.rate_limit * self.dt
+        u = min(max(float(z[0]), self.u_last - du, 0.0), self.u_last + du, self.s.F_cap)   # safety layer
+        self.u_last = u
+        return u
+
+
+class WindowHistory:
+    """Measured history at the controller's samples: the outputs y_0 .. y_k (block means
+    of the fast samples since the previous controller sample) and the commands
+    u_0 .. u_k, u_k being the one decided at the previous sample and applied now."""
+
+    def __init__(self, model: WindowModel):
+        self.model = model
+        self.need = model.window.first + 1
+        self.y: list[float] = []
+        self.u: list[float] = []
+
+    def push_output(self, y: float) -> None:
+        self.y.append(y)
+        del self.y[:-self.need]
+
+    def push_command(self, u: float) -> None:
+        self.u.append(u)
+        del self.u[:-self.need]
+
+    def state(self) -> np.ndarray | None:
+        """x_k from y_0..y_k and u_0..u_{k-1} (None until the window is full)."""
+        if len(self.y) < self.need or len(self.u) < self.need:
+            return None
+        return self.model.state_at(np.array(self.y), np.array(self.u[:-1]))
+
+
+class SampledMPC:
+    """The controller as it runs on the stand: called at any fast rate, it averages the
+    measured torque over each sample period, decides a command at each sample instant
+    and holds it. A non-finite measurement is replaced in the history by the last
+    finite one while the command ramps to zero (status INPUT_NOT_FINITE)."""
+
+    def __init__(self, model: WindowModel, settings: MpcSettings = MpcSettings(), t0: float = 0.0):
+        self.mpc = SurrogateMPC(model, settings)
+        self.history = WindowHistory(model)
+        self.T = model.dt
+        self._next = t0
+        self._sum, self._count, self._bad = 0.0, 0, False
+        self._last_finite = 0.0
+        self.command = 0.0
+
+    @property
+    def status(self) -> MpcStatus:
+        return self.mpc.status
+
+    def step(self, t: float, y: float, r: float) -> float:
+        """Feed the measurement at time t; returns the command to apply from t on."""
+        if math.isfinite(y):
+            self._sum += y
+            self._count += 1
+        else:
+            self._bad = True
+        if t + 1e-9 < self._next:
+            return self.command
+        self._next += self.T * (math.floor((t - self._next) / self.T + 1e-9) + 1)
+        bad = self._bad or self._count == 0 or not math.isfinite(r)
+        mean = self._sum / self._count if self._count else self._last_finite
+        self._sum, self._count, self._bad = 0.0, 0, False
+        self._last_finite = mean
+        self.history.push_output(mean)
+        if bad:
+            u = self.mpc._ramp_down(MpcStatus.INPUT_NOT_FINITE)
+        else:
+            u = self.mpc.step(self.history.state(), r)
+        self.history.push_command(u)
+        self.command = u
+        return u
+
+
+def best_constant_reference(m1_unsupported: np.ndarray, gain: float, F_cap: float) -> float:
+    """The constant shoulder torque the support can hold best, from the unsupported
+    task's torque over whole cycles. The support lowers M1 by gain * F, F in [0, F_cap]:
+    every level in [max M1 - gain F_cap, min M1] can be held exactly; we take the
+    middle of that interval (the most margin to both force limits). If the interval
+    is empty, the level that minimises the standard deviation of what remains."""
+    m = np.asarray(m1_unsupported, float)
+    lo, hi = m.max() - gain * F_cap, m.min()
+    if lo <= hi:
+        return 0.5 * (lo + hi)
+    grid = np.linspace(hi - 1.0, lo + 1.0, 2001)
+    resid = [np.std(m - gain * np.clip((m - c) / gain, 0.0, F_cap)) for c in grid]
+    return float(grid[int(np.argmin(resid))])
