@@ -12,20 +12,24 @@ SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 setup: $(STAMP)
 
-# open3d's wheels link against libusb-1.0 (the one system library we need).
+# System packages: libusb-1.0-0 (open3d's wheels link against it), gcc and cmake
+# (the C-source ControllerC FMU is compiled, and fmpy rebuilds FMU binaries with cmake).
+SYSPKGS := libusb-1.0-0 gcc libc6-dev cmake
+
 $(STAMP): requirements.txt pyproject.toml
-	@dpkg -s libusb-1.0-0 >/dev/null 2>&1 || { \
-	  echo "installing libusb-1.0-0 (needed by open3d)"; \
+	@missing=""; for p in $(SYSPKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing:$$missing"; \
 	  export DEBIAN_FRONTEND=noninteractive; \
-	  $(SUDO) apt-get install -y -q --no-install-recommends libusb-1.0-0 \
-	  || { $(SUDO) apt-get update -q && $(SUDO) apt-get install -y -q --no-install-recommends libusb-1.0-0; }; }
+	  $(SUDO) apt-get install -y -q --no-install-recommends $$missing \
+	  || { $(SUDO) apt-get update -q && $(SUDO) apt-get install -y -q --no-install-recommends $$missing; }; fi
 	@[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q -r requirements.txt
 	$(PY) -m pip install -q --no-deps -e .
 	@touch $(STAMP)
 
 # Rebuild the FMUs whenever an adapter or a model changes.
-$(FMU_STAMP): $(STAMP) build_fmus.py $(wildcard fmus/*.py fmus/*.txt models/*.py models/data/*)
+$(FMU_STAMP): $(STAMP) build_fmus.py $(wildcard fmus/*.py fmus/*.txt fmus/controllerc/* models/*.py models/*/*.py models/data/*)
 	$(PY) build_fmus.py --out build/fmus
 	@touch $(FMU_STAMP)
 

@@ -35,7 +35,8 @@ PYTHON_FMUS = {
     "Playback": ROOT / "fmus" / "playback_fmu.py",
     "Controller": ROOT / "fmus" / "controller_fmu.py",
 }
-NEEDS_MODEL = {"Controller"}
+NEEDS_MODEL = {"Controller", "ControllerC"}
+C_FMUS = {"ControllerC"}       # built from C sources (fmus/controllerc/)
 MODEL_DIR = ROOT / "build" / "models"
 # the default surrogate: HAVOKc with the task period, from the sysid experiment
 MODEL_IDENTIFY = ["--input", "Cobot.F_demand", "--output", "Task.M1_meas", "--method", "havokc", "--dt", "0.01",
@@ -59,17 +60,23 @@ def build_python_fmu(script: Path, out: Path, project_files: list[Path]) -> Path
 
 
 def identify_default_model(fmu_dir: Path) -> Path:
+    """The controllers' surrogate: identified from a run of `sysid` on the FMUs of fmu_dir
+    (the existing model is reused if it is newer than every FMU it was made with)."""
     """Run `sysid` with the FMUs in fmu_dir and identify the controllers' surrogate."""
     import subprocess
     MODEL_DIR.mkdir(parents=True, exist_ok=True)
-    scenario = MODEL_DIR / "sysid_build.toml"
+    model = MODEL_DIR / "mpc_model.npz"
     slots = ["Arm", "Muscles", "Cobot", "Task", "Excitation"]
+    inputs = [fmu_dir / f"{s}.fmu" for s in slots]
+    if model.exists() and all(f.exists() and f.stat().st_mtime < model.stat().st_mtime for f in inputs):
+        print(f"reusing {model.relative_to(ROOT)} (newer than the FMUs it was identified with)")
+        return model
+    scenario = MODEL_DIR / "sysid_build.toml"
     scenario.write_text(_sysid_with_fmus(fmu_dir, slots))
     run = [sys.executable, "-m", "cosim"]
     results = MODEL_DIR / "sysid"
     subprocess.run(run + ["run", str(scenario), "--out", str(results), "--force", "--quiet", "--no-plots"],
                    check=True, cwd=ROOT)
-    model = MODEL_DIR / "mpc_model.npz"
     subprocess.run(run + ["identify", str(results / "results.csv"), *MODEL_IDENTIFY, "--out", str(model),
                           "--force"], check=True, cwd=ROOT)
     return model
@@ -124,14 +131,15 @@ def main(argv=None) -> int:
     ap.add_argument("--interface-doc", action="store_true",
                     help="also rewrite the port tables of docs/interfaces.md from the built FMUs")
     args = ap.parse_args(argv)
-    unknown = sorted(set(args.names) - set(PYTHON_FMUS))
+    known = list(PYTHON_FMUS) + sorted(C_FMUS)
+    unknown = sorted(set(args.names) - set(known))
     if unknown:
-        print(f"build_fmus: unknown FMU {', '.join(unknown)}; known: {', '.join(PYTHON_FMUS)}", file=sys.stderr)
+        print(f"build_fmus: unknown FMU {', '.join(unknown)}; known: {', '.join(known)}", file=sys.stderr)
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
     failed = False
     built = []
-    names = args.names or list(PYTHON_FMUS)
+    names = args.names or known
     with tempfile.TemporaryDirectory(prefix="exocosim_stage_") as tmp:
         project_files = _stage(Path(tmp))
         model = None
@@ -143,7 +151,11 @@ def main(argv=None) -> int:
                 staged = Path(tmp) / "mpc_model.npz"
                 shutil.copy2(model, staged)
                 extra = [staged]
-            fmu = build_python_fmu(PYTHON_FMUS[name], args.out, project_files + extra)
+            if name in C_FMUS:
+                from fmus.controllerc.build import build_controller_c
+                fmu = build_controller_c(model, args.out)
+            else:
+                fmu = build_python_fmu(PYTHON_FMUS[name], args.out, project_files + extra)
             built.append(fmu)
             problems = validate(fmu)
             if problems:

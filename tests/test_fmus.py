@@ -7,7 +7,7 @@ import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
 
-NAMES = ["Arm", "Muscles", "Cobot", "Task", "Excitation", "Lqr", "Playback", "Controller"]
+NAMES = ["Arm", "Muscles", "Cobot", "Task", "Excitation", "Lqr", "Playback", "Controller", "ControllerC"]
 # ports that carry whatever signal they are given declare no unit
 UNITLESS = {("Playback", "y"), ("Playback", "offset")}
 
@@ -28,7 +28,9 @@ def test_ports_declare_units_and_descriptions(project_fmus, name):
             assert v.unit in units, f"{name}.{v.name}: unit {v.unit!r} not declared"
     with zipfile.ZipFile(project_fmus / f"{name}.fmu") as z:
         files = z.namelist()
-    assert "resources/requirements.txt" in files and "binaries/linux64/" + name + ".so" in files
+    assert "binaries/linux64/" + name + ".so" in files
+    if name != "ControllerC":                           # the Python FMUs say what they need
+        assert "resources/requirements.txt" in files
 
 
 @pytest.mark.parametrize("name,inputs", [
@@ -52,5 +54,5 @@ def test_interface_doc_is_current(project_fmus):
     import build_fmus
     text = build_fmus.INTERFACE_DOC.read_text()
     section = text.split(build_fmus.BEGIN, 1)[1].split(build_fmus.END, 1)[0]
-    expected = build_fmus.port_tables([project_fmus / f"{n}.fmu" for n in build_fmus.PYTHON_FMUS])
+    expected = build_fmus.port_tables([project_fmus / f"{n}.fmu" for n in [*build_fmus.PYTHON_FMUS, *sorted(build_fmus.C_FMUS)]])
     assert section.strip() == expected.strip(), "run: python build_fmus.py --interface-doc"

@@ -1,0 +1,169 @@
+"""HAVOK-MPC: limits under any input, tracking on the surrogate, Python vs C-source FMU."""
+import ctypes
+import math
+import re
+import shutil
+import subprocess
+import zipfile
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from conftest import ROOT, write_toml
+from models.mpc import MpcSettings, MpcStatus, SampledMPC, SurrogateMPC, best_constant_reference
+from models.sysid import HAVOKc, IOData, load_model
+
+MODEL = ROOT / "build" / "models" / "mpc_model.npz"
+
+
+@pytest.fixture(scope="module")
+def small_model():
+    """A small surrogate (force -> torque, a lagged negative gain plus a periodic part)
+    identified like the real one, so that property tests run fast."""
+    rng = np.random.default_rng(3)
+    n, P = 4000, 40
+    u = np.clip(20 + 15 * np.sign(rng.normal(size=n)).repeat(1)[:n], 0, 150)
+    y = np.zeros(n)
+    for k in range(1, n):
+        y[k] = 0.8 * y[k - 1] - 0.2 * 0.2 * u[k - 1]
+    y += 3 * np.sin(2 * np.pi * np.arange(n) / P) + 0.01 * rng.normal(size=n)
+    return HAVOKc(q=8, p=8, period=P).fit(IOData(u, y, 0.01)).model
+
+
+values = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-1e3, 1e3))
+
+
+@settings(max_examples=60, deadline=None)
+@given(ys=st.lists(values, min_size=1, max_size=150), rs=st.lists(values, min_size=1, max_size=150),
+       F_cap=st.floats(1.0, 150.0), rate=st.floats(10.0, 5000.0))
+def test_never_outside_limits_or_faster_than_the_rate(small_model, ys, rs, F_cap, rate):
+    """Whatever the measurements and references (NaN, inf, huge), after a realistic
+    warm-up: every command lies in [0, F_cap] and changes by at most rate * dt."""
+    ctrl = SampledMPC(small_model, MpcSettings(horizon=0.2, n_moves=5, F_cap=F_cap, rate_limit=rate))
+    dt = small_model.dt
+    rng = np.random.default_rng(0)
+    u_prev, k = 0.0, 0
+    for k in range(small_model.window.first + 5):          # fill the window with plausible data
+        u = ctrl.step(k * dt, float(rng.normal()), -2.0)
+        assert 0.0 <= u <= F_cap and abs(u - u_prev) <= rate * dt * (1 + 1e-9)
+        u_prev = u
+    for j in range(max(len(ys), len(rs))):
+        t = (k + 1 + j) * dt
+        u = ctrl.step(t, ys[j % len(ys)], rs[j % len(rs)])
+        assert math.isfinite(u) and 0.0 <= u <= F_cap, u
+        assert abs(u - u_prev) <= rate * dt * (1 + 1e-9) + 1e-12
+        if not (math.isfinite(ys[j % len(ys)]) and math.isfinite(rs[j % len(rs)])):
+            assert ctrl.status == MpcStatus.INPUT_NOT_FINITE
+        u_prev = u
+
+
+@pytest.mark.parametrize("model_source", ["small", "default"])
+def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, model_source):
+    """Plant = model, started at rest (no task motion in the window): the torque follows
+    a step of the reference with zero steady-state error (solver tolerance, 1e-6 N*m)."""
+    model = small_model if model_source == "small" else load_model(MODEL)
+    mpc = SurrogateMPC(model, MpcSettings())
+    A, B, C = model._A, model.B[:, 0], model.C[0]
+    x = np.zeros(model.nx)
+    u_applied, ys = 0.0, []
+    for k in range(1200):
+        r = -2.0 if k < 600 else -5.0
+        y = float(C @ x) + model.y_offset[0]
+        ys.append(y)
+        u_next = mpc.step(x, r)                 # decided now, applied from the next sample
+        x = A @ x + B * (u_applied - model.u_offset[0])
+        u_applied = u_next
+        assert mpc.status == MpcStatus.OK
+    ys = np.array(ys)
+    assert np.max(np.abs(ys[500:600] + 2.0)) < 1e-6 and np.max(np.abs(ys[1100:] + 5.0)) < 1e-6
+
+
+def test_best_constant_reference():
+    m = np.array([-1.0, 3.0, 10.0, 2.0])
+    assert best_constant_reference(m, 0.2, 150.0) == pytest.approx(0.5 * ((10 - 30) + -1.0))
+    # force range too small: the level that leaves the least variance
+    c = best_constant_reference(m, 0.2, 20.0)
+    assert -1.0 < c < 10.0
+
+
+def test_python_and_c_controllers_give_the_same_commands(project_fmus, tmp_path):
+    """`mpc` as shipped (Controller), and with ControllerC swapped in by one line:
+    the same force commands within 1e-6 N over the whole run."""
+    from cosim.runner import run_scenario
+    swap = write_toml(tmp_path / "mpc_c.toml", (ROOT / "cosim" / "scenarios" / "mpc.toml").read_text()
+                      .replace('"../systems/teststand.toml"', f'"{ROOT}/cosim/systems/teststand.toml"')
+                      .replace('"../../build/fmus/Controller.fmu"', f'"{project_fmus}/ControllerC.fmu"'))
+    text_py = (ROOT / "cosim" / "scenarios" / "mpc.toml").read_text().splitlines()
+    text_c = swap.read_text().splitlines()
+    changed = [(a, b) for a, b in zip(text_py, text_c) if a != b]
+    assert len(changed) == 2 and "system" in changed[0][0]      # the relative system path, and the one slot line
+    s_py, r_py = run_scenario("mpc", None)
+    s_c, r_c = run_scenario(swap, None)
+    assert s_py["complete"] and s_c["complete"]
+    assert np.max(np.abs(r_py["Controller.F_cmd"] - r_c["Controller.F_cmd"])) <= 1e-6
+    assert np.array_equal(r_py["Controller.status"], r_c["Controller.status"])
+    # and the MPC does its job: M1 far steadier than without support
+    assert s_py["metrics"]["M1_std_Nm"] < 0.1 * 6.0
+
+
+def test_controller_c_sources(project_fmus, tmp_path):
+    """C99 with -Wall -Wextra -Werror -pedantic; no heap or file use outside instantiation;
+    fmpy rebuilds the binary from the FMU's sources alone, and the rebuilt FMU runs."""
+    import fmpy
+    from fmpy.build import build_platform_binary
+    unzip = tmp_path / "c"
+    with zipfile.ZipFile(project_fmus / "ControllerC.fmu") as z:
+        z.extractall(unzip)
+    src = unzip / "sources"
+    hdr = f"{fmpy.__path__[0]}/c-code"
+    p = subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fsyntax-only", "-I", str(src),
+                        "-I", hdr, str(src / "controller_fmi2.c"), str(src / "mpc_solver.c")],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    code = (src / "controller_fmi2.c").read_text() + (src / "mpc_step.c").read_text()
+    assert not re.search(r"\b(malloc|calloc|realloc|fopen|fwrite|fprintf|FILE)\b", code)
+    (unzip / "binaries" / "linux64" / "ControllerC.so").unlink()
+    build_platform_binary(unzip)
+    assert (unzip / "binaries" / "linux64" / "ControllerC.so").exists()
+    res = fmpy.simulate_fmu(str(unzip), stop_time=0.5, step_size=0.001, output_interval=0.01,
+                            start_values={"M1_ref": -4.0})
+    assert np.all(res["F_cmd"] == 0.0) and np.all(res["status"] == 1)   # warming up: 6.5 s of history needed
+
+
+def test_controller_c_allocates_only_at_instantiation(project_fmus):
+    """Counting the environment's allocator: no call after fmi2Instantiate."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \
+        fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
+    from fmpy.fmi1 import calloc, free
+    calls = {"alloc": 0}
+
+    def alloc(n, size):
+        calls["alloc"] += 1
+        return calloc(n, size)
+
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(lambda *a: None)
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(alloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    fmu_path = str(project_fmus / "ControllerC.fmu")
+    md = read_model_description(fmu_path)
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu_path), modelIdentifier="ControllerC",
+                    instanceName="c")
+    fmu.instantiate(callbacks=cb)
+    after_instantiate = calls["alloc"]
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    rng = np.random.default_rng(1)
+    for k in range(12000):          # past the 6.5 s warm-up, so the QP runs
+        fmu.setReal([vr["M1_meas"]], [float(-4 + 5 * np.sin(2 * np.pi * k / 6000) + 0.05 * rng.normal())])
+        fmu.doStep(k * 0.001, 0.001)
+    status = fmu.getInteger([vr["status"]])[0]
+    F = fmu.getReal([vr["F_cmd"]])[0]
+    fmu.terminate()
+    fmu.freeInstance()
+    assert after_instantiate > 0 and calls["alloc"] == after_instantiate
+    assert status == 0 and 0.0 <= F <= 150.0
