@@ -166,7 +166,7 @@ def main(argv=None) -> int:
             else:
                 print(f"built {fmu.relative_to(ROOT) if fmu.is_relative_to(ROOT) else fmu} (fmpy validate: ok)")
     if args.interface_doc and not failed:
-        write_interface_doc(built)
+        write_interface_doc([args.out / f"{n}.fmu" for n in known if (args.out / f"{n}.fmu").exists()])
         print(f"wrote the port tables of {INTERFACE_DOC.relative_to(ROOT)}")
     return 1 if failed else 0
 

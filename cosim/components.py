@@ -185,8 +185,6 @@ class Component:
         v = self.variables[name]
         setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger, "Enumeration": self.fmu.setInteger,
                   "Boolean": self.fmu.setBoolean, "String": self.fmu.setString}[v.type]
-        if v.type == "String":
-            value = value.encode("utf-8") if isinstance(value, str) else value
         self.call(f"fmi2Set{v.type if v.type != 'Enumeration' else 'Integer'}({name})", setter, [v.vr], [value],
                   time=time)
 

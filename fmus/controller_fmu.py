@@ -11,6 +11,7 @@ from models.mpc import MpcSettings, SampledMPC
 from models.sysid import load_model
 
 S = MpcSettings
+BLOCKINGS = ("uniform", "growing")
 BUNDLED_MODEL = "mpc_model.npz"   # placed in resources/ by build_fmus.py
 
 PORTS = (
@@ -25,6 +26,7 @@ PORTS = (
     parameter("M1_min", S.y_min, "N.m", "soft lower bound of the predicted shoulder torque"),
     parameter("M1_max", S.y_max, "N.m", "soft upper bound of the predicted shoulder torque"),
     parameter("soft_points", S.soft_points, "", "horizon points carrying the soft torque bounds"),
+    parameter("blocking", BLOCKINGS.index(S.blocking), "", "move blocking: 0 uniform, 1 growing (short moves first)"),
     input_port("M1_meas", 0.0, "N.m", "measured shoulder torque"),
     input_port("M1_ref", -3.0, "N.m", "shoulder torque reference (constant)"),
     output("F_cmd", "N", "support force command for the cobot, in [0, F_cap]"),
@@ -38,7 +40,13 @@ def settings_from(values, idx) -> MpcSettings:
     v, i = values, idx
     return MpcSettings(horizon=v[i.horizon], n_moves=v[i.n_moves], q_track=v[i.q_track], r_move=v[i.r_move],
                        F_cap=v[i.F_cap], rate_limit=v[i.rate_limit], y_min=v[i.M1_min], y_max=v[i.M1_max],
-                       soft_points=v[i.soft_points])
+                       soft_points=v[i.soft_points], blocking=blocking_name(v[i.blocking]))
+
+
+def blocking_name(code: int) -> str:
+    if code not in range(len(BLOCKINGS)):
+        raise ValueError(f"blocking = {code}: expected 0 (uniform) or 1 (growing)")
+    return BLOCKINGS[code]
 
 
 class Controller(PortSlave):

@@ -50,14 +50,15 @@ class MpcSettings:
     horizon: float = 0.5         # s, prediction horizon
     n_moves: int = 10            # free moves (blocked) over the horizon
     q_track: float = 1.0         # 1/(N*m)^2, torque tracking weight
-    r_move: float = 1e-3         # 1/N^2, weight of command changes
+    r_move: float = 1e-2         # 1/N^2, weight of command changes (best under the 0.05 N*m sensor noise)
     F_cap: float = 150.0         # N, upper force limit (ISO/TS 15066, upper arm)
     rate_limit: float = 2000.0   # N/s, command rate limit (the cobot's)
     y_min: float = -30.0         # N*m, soft bounds on the predicted torque
     y_max: float = 30.0
     w_slack: float = 1e4         # weights of the bound violation
     w_slack_l1: float = 1e3
-    soft_points: int = 5         # horizon points where the soft output bounds are imposed
+    soft_points: int = 3         # horizon points where the soft output bounds are imposed
+    blocking: str = "growing"    # "growing" (short moves first, longer towards the end) or "uniform"
 
     def check(self, dt: float) -> None:
         n = round(self.horizon / dt)
@@ -72,6 +73,23 @@ class MpcSettings:
             raise ValueError(f"r_move must be >= 0, got {self.r_move}")
         if not self.y_min < self.y_max:
             raise ValueError(f"y_min {self.y_min} must be below y_max {self.y_max}")
+
+
+def move_blocks(N: int, n_moves: int, kind: str) -> np.ndarray:
+    """Index of the move that holds at each of the N horizon samples."""
+    if kind == "uniform":
+        return np.minimum(np.arange(N) * n_moves // N, n_moves - 1)
+    if kind != "growing":
+        raise ValueError(f"blocking must be 'uniform' or 'growing', got {kind!r}")
+    # block lengths growing geometrically from 1 sample, summing to N
+    g = 1.0
+    for _ in range(100):   # solve sum_{i<n} g^i = N for the ratio g by bisection-like refinement
+        total = sum(g ** i for i in range(n_moves))
+        g *= (N / total) ** (1.0 / max(n_moves - 1, 1))
+    edges = np.round(np.cumsum([g ** i for i in range(n_moves)]) * N / sum(g ** i for i in range(n_moves)))
+    edges = np.maximum.accumulate(np.maximum(edges.astype(int), np.arange(1, n_moves + 1)))
+    edges[-1] = N
+    return np.searchsorted(edges, np.arange(N), side="right")
 
 
 def prediction_matrices(model: WindowModel, N: int):
@@ -106,7 +124,7 @@ class SurrogateMPC:
         self.N = N = round(settings.horizon / model.dt)
         self.n_moves = nm = settings.n_moves
         Phi, Gamma = prediction_matrices(model, N)
-        block = np.minimum(np.arange(N) * nm // N, nm - 1)
+        block = move_blocks(N, nm, settings.blocking)
         M = np.zeros((N, nm))
         M[np.arange(N), block] = 1.0
         k = min(settings.soft_points, N)   # spread over the horizon, last point included
@@ -119,11 +137,14 @@ class SurrogateMPC:
     # -- the QP as one casadi Function (also what is code-generated for the PLC) --------
     def _build(self, Phi):
         N, nm = self.N, self.n_moves
-        G, nz = ca.DM(self.G), nm + 1
+        nz = nm + 1
+        # decision variables scaled to O(1): U_b = f_scale * v (keeps qrqp's KKT well conditioned)
+        f = self.f_scale = float(self.s.F_cap)
+        Gs_full = self.G * f
         D = np.eye(nm) - np.eye(nm, k=-1)
         x = ca.MX.sym("x", self.model.nx)                # window state (deviations)
         r = ca.MX.sym("r")                              # torque reference
-        u_prev = ca.MX.sym("u_prev")                    # last applied command
+        u_prev = ca.MX.sym("u_prev")                    # command applied now
         w = ca.MX.sym("w", 8)                           # q_track, r_move, F_cap, du_max, y_min, y_max, w_s, w_l1
         ns = len(self.soft_rows)
         z0, lam_x0, lam_a0 = ca.MX.sym("z0", nz), ca.MX.sym("lam_x0", nz), ca.MX.sym("lam_a0", nm + 2 * ns)
@@ -139,24 +160,26 @@ class SurrogateMPC:
         u_dev = u_prev - float(self.model.u_offset[0])
         free = ca.mtimes(PhiAT.T, x) + ca.DM(PhiB) * u_dev + ca.DM(self.e_off)   # torque with U_b = 0
         e0 = free - r
-        GtG, DtD = ca.DM(self.G.T @ self.G), ca.DM(D.T @ D)
+        GtG, DtD = ca.DM(Gs_full.T @ Gs_full), ca.DM(f * f * (D.T @ D))
         H = ca.blockcat([[2 * (q * GtG + rm * DtD), ca.DM.zeros(nm, 1)], [ca.DM.zeros(1, nm), 2 * ws]])
         e1 = np.zeros(nm)
         e1[0] = 1.0
-        g = ca.vertcat(2 * (q * ca.mtimes(G.T, e0) - rm * u_prev * ca.DM(D.T @ e1)), wl)
-        Gs = self.G[self.soft_rows]
-        A = ca.DM(np.block([[D, np.zeros((nm, 1))], [Gs, -np.ones((ns, 1))], [Gs, np.ones((ns, 1))]]))
+        g = ca.vertcat(2 * (q * ca.mtimes(ca.DM(Gs_full.T), e0) - rm * f * u_prev * ca.DM(D.T @ e1)), wl)
+        Gsoft = Gs_full[self.soft_rows]
+        A = ca.DM(np.block([[f * D, np.zeros((nm, 1))], [Gsoft, -np.ones((ns, 1))], [Gsoft, np.ones((ns, 1))]]))
         ys = free[self.soft_rows.tolist()]
         lba = ca.vertcat(-du + u_prev * ca.DM(e1), -ca.inf * ca.DM.ones(ns), y_lo - ys)
         uba = ca.vertcat(du + u_prev * ca.DM(e1), y_hi - ys, ca.inf * ca.DM.ones(ns))
         lbx = ca.DM.zeros(nz)
-        ubx = ca.vertcat(F_cap * ca.DM.ones(nm), ca.inf)
+        ubx = ca.vertcat(F_cap / f * ca.DM.ones(nm), ca.inf)
         qp = ca.conic("mpc_qp", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
-                      {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": True,
-                       "max_iter": 200})
-        sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=z0, lam_x0=lam_x0, lam_a0=lam_a0)
+                      {"print_iter": False, "print_header": False, "print_info": False, "print_problem": False,
+                       "error_on_fail": True, "max_iter": 200})
+        scale = ca.DM(np.r_[np.full(nm, f), 1.0])           # z (physical) = scale * v (scaled)
+        sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=z0 / scale, lam_x0=lam_x0 * scale,
+                 lam_a0=lam_a0)
         self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0, lam_x0, lam_a0],
-                                    [sol["x"], sol["lam_x"], sol["lam_a"], free],
+                                    [sol["x"] * scale, sol["lam_x"] / scale, sol["lam_a"], free],
                                     ["x", "r", "u_prev", "w", "z0", "lam_x0", "lam_a0"],
                                     ["z", "lam_x", "lam_a", "y_free"])
 

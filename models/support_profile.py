@@ -68,8 +68,9 @@ class SupportProfile:
     @classmethod
     def from_csv(cls, path: str | Path) -> "SupportProfile":
         """Read a profile. Accepted columns: `phase,value` (phase in [0,1)) or
-        `time,value` (one recorded cycle in s, any unit for value). Values are
-        normalised by their maximum; lines starting with # are comments."""
+        `time,value`: one recorded cycle, uniformly sampled, the first sample not
+        repeated at the end (the cycle lasts last - first + one step), any unit for
+        value. Values are normalised by their maximum; lines starting with # are comments."""
         path = Path(path)
         try:
             with open(path, newline="") as f:

@@ -105,3 +105,16 @@ def test_scenario_event_changes_a_tunable_parameter(project_fmus, tmp_path):
     assert s["events_applied"] == [{"time": 1.0, "target": "Cobot.mode", "value": 0}]
     # off: the demand drops to 0 and the force follows with the 8 Hz lag (20 ms)
     assert np.all(r["Cobot.F_sup"][r["time"] > 1.3] < 1e-3)
+
+
+def test_string_parameter_loads_a_recorded_profile(project_fmus, tmp_path):
+    """A String parameter set from a scenario: the cobot plays a recorded profile file."""
+    f = tmp_path / "recording.csv"
+    f.write_text("time,value\n0,0\n3,50\n")    # one 6 s cycle sampled every 3 s (end = start), any unit
+    sc = write_toml(tmp_path / "rec.toml", SHORT.format(root=ROOT, extra="")
+                    + f'[parameters]\n"Cobot.mode" = 2\n"Cobot.profile_file" = "{f}"\n"Cobot.profile_gain" = 40.0\n')
+    s, r = run_scenario(sc, None)
+    assert s["complete"]
+    # triangle: demand = 40 N * (t / 3 s) while rising
+    k = np.searchsorted(r["time"], 1.5)
+    assert r["Cobot.F_demand"][k] == pytest.approx(40.0 * 1.5 / 3.0, rel=1e-2)

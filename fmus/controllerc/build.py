@@ -45,7 +45,7 @@ def write_config(path: Path, mpc, ports, guid: str) -> None:
     lines += [f'#define VR_TYPE "{"".join(types)}"', f'#define VR_CAUSALITY "{"".join(caus)}"',
               _c_array("DEFAULT_REAL", "double", dreal), _c_array("DEFAULT_INTEGER", "int", dint),
               f"#define MODEL_DT {m.dt!r}", f"#define GEN_HORIZON {s.horizon!r}", f"#define N_MOVES {s.n_moves}",
-              f"#define GEN_SOFT_POINTS {s.soft_points}", f"#define N_HORIZON {mpc.N}", f"#define NZ {mpc.n_moves + 1}",
+              f"#define GEN_SOFT_POINTS {s.soft_points}", f"#define GEN_BLOCKING {('uniform', 'growing').index(s.blocking)}", f"#define N_HORIZON {mpc.N}", f"#define NZ {mpc.n_moves + 1}",
               f"#define NA {mpc.n_moves + 2 * len(mpc.soft_rows)}", f"#define NX {m.nx}",
               f"#define HISTORY {w.first + 1}", f"#define WIN_Q {w.q}", f"#define WIN_P {w.p}",
               f"#define PERIOD {w.period}", f"#define Y_OFFSET {float(m.y_offset[0])!r}",

@@ -149,10 +149,11 @@ static int check_configuration(Instance *c) {
     else if (fabs(c->real[VR_horizon] - GEN_HORIZON) > 1e-9) what = "horizon";
     else if (c->integer[VR_n_moves] != N_MOVES) what = "n_moves";
     else if (c->integer[VR_soft_points] != GEN_SOFT_POINTS) what = "soft_points";
+    else if (c->integer[VR_blocking] != GEN_BLOCKING) what = "blocking";
     if (what) {
         snprintf(msg, sizeof msg, "ControllerC was generated for sample_period %g s, horizon %g s, n_moves %d, "
-                 "soft_points %d; %s differs: rebuild it with build_fmus.py", MODEL_DT, GEN_HORIZON, N_MOVES,
-                 GEN_SOFT_POINTS, what);
+                 "soft_points %d, blocking %d; %s differs: rebuild it with build_fmus.py", MODEL_DT, GEN_HORIZON,
+                 N_MOVES, GEN_SOFT_POINTS, GEN_BLOCKING, what);
         logf_(c, fmi2Error, msg);
         return 0;
     }

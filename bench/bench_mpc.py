@@ -1,0 +1,259 @@
+#!/usr/bin/env python3
+"""HAVOK-MPC: control performance against the alternatives, robustness, solve times.
+
+1. Standard deviation of the shoulder torque M1 over whole task cycles from 12 s
+   to 60 s for: unsupported (cobot off), profile playback (`free`), the MPC
+   (`mpc`), and an oracle: the best support under the same force limits with
+   perfect knowledge of the true plant, found by iterative learning control on
+   the full co-simulation (start: F = clip((M1_unsupported - r)/a, 0, F_cap),
+   led by the cobot's delay + lag; then F += (M1 - r)/a per iteration, 12
+   iterations, played back through the cobot in follow mode).
+2. The MPC with +0.5 kg payload, muscles 20 % weaker than the task controller
+   assumes, and 4x the sensor noise: stable, within limits, the same figures.
+3. Solve time per controller step, median and 99th percentile: the Python
+   controller (SurrogateMPC.step) and ControllerC's fmi2DoStep at its sample
+   instants (ctypes call timed around the FMU, and the FMU's own solve_time).
+
+Writes results/mpc_report/{summary.json, report.md, comparison.png}.
+
+    python bench/bench_mpc.py [--out results/mpc_report]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from cosim.metrics import whole_cycles  # noqa: E402
+from cosim.runner import run_scenario  # noqa: E402
+from models.mpc import MpcSettings, SurrogateMPC  # noqa: E402
+from models.sysid import load_model  # noqa: E402
+
+SYSTEM = ROOT / "cosim" / "systems" / "teststand.toml"
+FMUS = ROOT / "build" / "fmus"
+MODEL = ROOT / "build" / "models" / "mpc_model.npz"
+T_FROM, T_STOP, A_CONTACT, F_CAP = 12.0, 60.0, 0.2, 150.0
+REF = -4.859            # as in cosim/scenarios/mpc.toml
+LEAD = 0.008 + 1 / (2 * np.pi * 8.0)   # the cobot's transport delay + lag time constant
+
+
+RECORD = ["Task.M1", "Task.M1_meas", "Task.phase", "Cobot.F_sup", "Cobot.F_demand", "Arm.x_hand", "Arm.z_hand",
+          "Task.x_hand_ref", "Task.z_hand_ref"]
+
+
+def scenario(out: Path, name: str, extra_components: str = "", connections: str = "", parameters: str = "") -> Path:
+    """A scenario file on the test-stand system, written next to the report (kept for reproduction)."""
+    record = RECORD + (["Controller.F_cmd", "Controller.status"] if "Controller" in extra_components else [])
+    text = (f'[scenario]\nname = "{name}"\nsystem = "{SYSTEM}"\nstop = {T_STOP}\nstep = 0.001\n'
+            f"metrics_from = {T_FROM}\nrecord = {json.dumps(record)}\n"
+            f"[components]\n{extra_components}\n[connections]\n{connections}\n[parameters]\n{parameters}\n")
+    path = out / f"{name}.toml"
+    path.write_text(text)
+    return path
+
+
+def m1_std(result) -> float:
+    r = result[result["time"] >= T_FROM - 1e-12]
+    return float(np.std(r["Task.M1"][whole_cycles(r, "Task.phase")]))
+
+
+def run(path: Path):
+    summary, result = run_scenario(path, None, plots=False)
+    if not summary["complete"]:
+        raise SystemExit(f"{path}: run incomplete: {summary['error']}")
+    return summary, result
+
+
+MPC = ('Controller = {{ fmu = "{fmu}", step = 0.001 }}', '"Controller.M1_meas" = "Task.M1_meas"\n'
+       '"Cobot.F_cmd" = "Controller.F_cmd"', f'"Cobot.mode" = 1\n"Controller.M1_ref" = {REF}\n')
+
+
+def mpc_scenario(out, name, fmu="ControllerC", parameters=""):
+    comp, con, par = MPC
+    return scenario(out, name, comp.format(fmu=FMUS / f"{fmu}.fmu"), con, par + parameters)
+
+
+def oracle(out: Path, unsupported, iterations: int = 12):
+    t = unsupported["time"]
+    lead = lambda m: np.interp(t + LEAD, t, m)
+    F = np.clip((lead(unsupported["Task.M1"]) - REF) / A_CONTACT, 0.0, F_CAP)
+    history = []
+    for i in range(iterations):
+        csv = out / f"oracle_force_{i}.csv"
+        np.savetxt(csv, np.column_stack([t, F]), delimiter=",", header="time,F", comments="", fmt="%.10g")
+        path = scenario(out, f"oracle_{i}", f'Playback = {{ fmu = "{FMUS / "Playback.fmu"}", step = 0.001 }}',
+                        '"Cobot.F_cmd" = "Playback.y"',
+                        f'"Cobot.mode" = 1\n"Playback.file" = "{csv}"\n"Playback.column" = "F"\n')
+        _, res = run(path)
+        history.append(m1_std(res))
+        F = np.clip(F + (lead(res["Task.M1"]) - REF) / A_CONTACT, 0.0, F_CAP)
+    return res, history
+
+
+def python_solve_times(n: int = 1500) -> np.ndarray:
+    """SurrogateMPC.step on the surrogate in closed loop, from a window of measured data."""
+    from models.sysid import load_csv
+    model = load_model(MODEL)
+    mpc = SurrogateMPC(model, MpcSettings())
+    data = load_csv(ROOT / "build" / "models" / "sysid" / "results.csv", ["Cobot.F_demand"],
+                    ["Task.M1_meas"]).resampled(model.dt)
+    _, X = model.states(data)
+    x, u_applied = X[:, 0].copy(), float(data.u[model.window.first, 0])
+    times = []
+    for k in range(n):
+        t0 = time.perf_counter()
+        u_next = mpc.step(x, REF)
+        times.append(time.perf_counter() - t0)
+        x = model._A @ x + model.B[:, 0] * (u_applied - model.u_offset[0])
+        u_applied = u_next
+    return np.array(times[50:])
+
+
+def c_step_times(mpc_result) -> tuple[np.ndarray, np.ndarray]:
+    """fmi2DoStep of ControllerC at its sample instants, fed the torque of an MPC run."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    import ctypes
+    path = str(FMUS / "ControllerC.fmu")
+    md = read_model_description(path)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier="ControllerC", instanceName="c")
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setReal([vr["M1_ref"]], [REF])
+    fmu.exitInitializationMode()
+    raw = fmu._functions
+    do_step, set_real, get_real = raw["fmi2DoStep"], raw["fmi2SetReal"], raw["fmi2GetReal"]
+    c = fmu.component
+    vin = (ctypes.c_uint * 1)(vr["M1_meas"])
+    vout = (ctypes.c_uint * 1)(vr["solve_time"])
+    val, st = (ctypes.c_double * 1)(), (ctypes.c_double * 1)()
+    wall, internal = [], []
+    m1 = mpc_result["Task.M1_meas"]
+    for k in range(len(m1) - 1):
+        val[0] = m1[k]
+        set_real(c, vin, 1, val)
+        t0 = time.perf_counter_ns()
+        do_step(c, k * 0.001, 0.001, 1)
+        dt_ns = time.perf_counter_ns() - t0
+        if k % 10 == 0 and k * 0.001 > 7.0:      # sample instants once the window is full
+            get_real(c, vout, 1, st)
+            wall.append(dt_ns * 1e-9)
+            internal.append(st[0])
+    fmu.terminate()
+    fmu.freeInstance()
+    return np.array(wall), np.array(internal)
+
+
+def stats(x: np.ndarray) -> dict:
+    return {"median_us": float(np.median(x) * 1e6), "p99_us": float(np.percentile(x, 99) * 1e6),
+            "max_us": float(np.max(x) * 1e6), "samples": int(len(x))}
+
+
+def plot(path: Path, runs: dict) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(11, 4.5))
+    for name, (res, std) in runs.items():
+        ax.plot(res["time"], res["Task.M1"], lw=0.9, label=f"{name} (std {std:.2f} N·m)")
+    ax.axvline(T_FROM, color="0.5", ls=":", lw=0.8)
+    ax.set(xlabel="time (s)", ylabel="M1 (N·m)", title="shoulder torque: unsupported, profile playback, MPC, oracle")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=ROOT / "results" / "mpc_report")
+    args = ap.parse_args(argv)
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cpus, Python {platform.python_version()}")
+    runs, figures = {}, {}
+    _, unsup = run(scenario(out, "unsupported", parameters='"Cobot.mode" = 0\n'))
+    runs["unsupported"] = (unsup, m1_std(unsup))
+    _, free = run(scenario(out, "free", parameters='"Cobot.mode" = 2\n"Cobot.profile_gain" = 30.0\n'))
+    runs["profile playback"] = (free, m1_std(free))
+    s_mpc, mpc = run(mpc_scenario(out, "mpc", fmu="Controller", parameters='"Task.M1_noise_std" = 0.05\n"Task.seed" = 21\n'))
+    runs["MPC"] = (mpc, m1_std(mpc))
+    orc, history = oracle(out, unsup)
+    runs["oracle"] = (orc, m1_std(orc))
+    for name, (res, std) in runs.items():
+        figures[name] = {"M1_std_Nm": std, "F_sup_max_N": float(res["Cobot.F_sup"].max()),
+                         "F_sup_min_N": float(res["Cobot.F_sup"].min())}
+    figures["oracle"]["ilc_iterations_M1_std_Nm"] = history
+    u, m, o = (figures[k]["M1_std_Nm"] for k in ("unsupported", "MPC", "oracle"))
+    figures["MPC"]["reduction_vs_unsupported_percent"] = 100 * (1 - m / u)
+    figures["oracle"]["reduction_vs_unsupported_percent"] = 100 * (1 - o / u)
+    figures["MPC"]["ratio_to_oracle"] = m / o
+    plot(out / "comparison.png", runs)
+
+    robust = {}
+    for name, par in (("payload +0.5 kg", '"Arm.m_payload" = 0.5\n'),
+                      ("muscles 20 % weaker", '"Muscles.force_scale" = 0.8\n'),
+                      ("sensor noise 0.2 N*m", '"Task.M1_noise_std" = 0.2\n"Task.seed" = 5\n')):
+        tag = name.split()[0]
+        _, u_res = run(scenario(out, f"unsupported_{tag}", parameters='"Cobot.mode" = 0\n' + par))
+        _, r = run(mpc_scenario(out, f"mpc_{tag}", parameters=par))
+        F = r["Controller.F_cmd"]
+        robust[name] = {"M1_std_unsupported_Nm": m1_std(u_res), "M1_std_mpc_Nm": m1_std(r),
+                        "reduction_percent": 100 * (1 - m1_std(r) / m1_std(u_res)),
+                        "F_cmd_min_N": float(F.min()), "F_cmd_max_N": float(F.max()),
+                        "F_cmd_max_rate_N_per_s": float(np.max(np.abs(np.diff(F))) / 0.001),
+                        "status_counts": {str(int(s)): int(n) for s, n in
+                                          zip(*np.unique(r["Controller.status"], return_counts=True))},
+                        "M1_max_abs_Nm": float(np.max(np.abs(r["Task.M1"][r["time"] >= T_FROM])))}
+
+    model = load_model(MODEL)
+    t_py = python_solve_times()
+    wall_c, internal_c = c_step_times(mpc)
+    timing = {"horizon_s": 0.5, "horizon_steps": 50, "n_moves": 10, "model_states": model.nx,
+              "model_rank": model.meta.get("rank"), "model_period_samples": model.meta.get("period_samples"),
+              "python_SurrogateMPC_step": stats(t_py), "ControllerC_fmi2DoStep": stats(wall_c),
+              "ControllerC_internal_solve_time": stats(internal_c)}
+    summary = {"window_s": [T_FROM, T_STOP], "reference_Nm": REF, "figures": figures, "robustness": robust,
+               "timing": timing, "oracle": "iterative learning control on the full co-simulation, 12 iterations, "
+                                           "force played back through the cobot (follow mode)",
+               "machine": platform.node()}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    lines = ["| run | M1 std (N·m) | reduction vs unsupported |", "|---|---|---|"]
+    for name in ("unsupported", "profile playback", "MPC", "oracle"):
+        std = figures[name]["M1_std_Nm"]
+        lines.append(f"| {name} | {std:.3f} | {100 * (1 - std / u):.1f} % |")
+    lines += ["", "| MPC variant | M1 std unsupported | M1 std MPC | reduction | F_cmd range (N) | status counts |",
+              "|---|---|---|---|---|---|"]
+    for name, r in robust.items():
+        lines.append(f"| {name} | {r['M1_std_unsupported_Nm']:.3f} | {r['M1_std_mpc_Nm']:.3f} | "
+                     f"{r['reduction_percent']:.1f} % | {r['F_cmd_min_N']:.1f} .. {r['F_cmd_max_N']:.1f} | "
+                     f"{r['status_counts']} |")
+    lines += ["", f"solve time per step (horizon 0.5 s = 50 steps, 10 moves, {model.nx}-state surrogate): "
+              f"Python median {timing['python_SurrogateMPC_step']['median_us']:.0f} us, p99 "
+              f"{timing['python_SurrogateMPC_step']['p99_us']:.0f} us; ControllerC fmi2DoStep median "
+              f"{timing['ControllerC_fmi2DoStep']['median_us']:.1f} us, p99 {timing['ControllerC_fmi2DoStep']['p99_us']:.1f} us "
+              f"(internal solve median {timing['ControllerC_internal_solve_time']['median_us']:.1f} us, p99 "
+              f"{timing['ControllerC_internal_solve_time']['p99_us']:.1f} us)",
+              f"MPC / oracle residual: {m / o:.2f}; oracle ILC iterations: " + ", ".join(f"{h:.3f}" for h in history)]
+    (out / "report.md").write_text("# HAVOK-MPC report\n\n" + "\n".join(lines) + "\n")
+    print("\n".join(lines))
+    from cosim.components import remove_extracted
+    remove_extracted()
+    sys.stdout.flush()
+    os._exit(0)
+
+
+if __name__ == "__main__":
+    main()
