@@ -34,6 +34,7 @@ PYTHON_FMUS = {
     "Lqr": ROOT / "fmus" / "lqr_fmu.py",
     "Playback": ROOT / "fmus" / "playback_fmu.py",
     "Controller": ROOT / "fmus" / "controller_fmu.py",
+    "Lidar": ROOT / "fmus" / "lidar_fmu.py",
 }
 NEEDS_MODEL = {"Controller", "ControllerC"}
 C_FMUS = {"ControllerC"}       # built from C sources (fmus/controllerc/)

@@ -1,0 +1,109 @@
+"""The rig running in time: sensors fire at their trigger instants, each frame is
+merged and the arm extracted when its last sensor has fired, the estimate is held
+until the next frame. The source is the virtual rig or a recording (replay);
+the extraction is the same for both.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .extraction import ArmExtractor, Estimate, SensorShot
+from .replay import ReplayReader, ReplayWriter
+from .rig import FRAME_RATE_HZ, Rig, SensorSpec
+
+
+def world_points(shots: list[SensorShot], sensors: list[SensorSpec]) -> np.ndarray:
+    pts = [s.points @ sensors[s.sensor].T_world_sensor[:3, :3].T + sensors[s.sensor].T_world_sensor[:3, 3]
+           for s in shots if len(s.points)]
+    return np.vstack(pts) if pts else np.zeros((0, 3))
+
+
+@dataclass
+class Output:
+    estimate: Estimate
+    t_published: float
+
+    @property
+    def latency(self) -> float:
+        return self.t_published - self.estimate.t_ref
+
+
+class SimulatedRig:
+    """Frames from the virtual rig; optionally written to a replay directory."""
+
+    def __init__(self, rig: Rig, record: ReplayWriter | None = None):
+        self.rig, self.record = rig, record
+        self.sensors = rig.sensors
+        self.period = 1.0 / FRAME_RATE_HZ
+        self._frame, self._shots, self._next_sensor = 0, [], 0
+
+    def background(self) -> list[SensorShot]:
+        shots = [SensorShot(i, 0.0, self.rig.shoot(i, None, None)) for i in range(len(self.sensors))]
+        if self.record:
+            self.record.background(shots)
+        return shots
+
+    def advance(self, t: float, phi1: float, phi2: float) -> list[SensorShot] | None:
+        """Fire every sensor whose trigger time has come (the pose of now, stamped now);
+        a finished frame's shots when its last sensor fired."""
+        done = None
+        while True:
+            i = self._next_sensor
+            if t + 1e-9 < self._frame * self.period + self.sensors[i].trigger_offset:
+                return done
+            self._shots.append(SensorShot(i, t, self.rig.shoot(i, phi1, phi2)))
+            self._next_sensor += 1
+            if self._next_sensor == len(self.sensors):
+                done, self._shots = self._shots, []
+                if self.record:
+                    self.record.frame(self._frame, done)
+                self._frame += 1
+                self._next_sensor = 0
+
+
+class ReplayedRig:
+    """Frames from a recording, delivered when the simulation reaches their last shot's time."""
+
+    def __init__(self, reader: ReplayReader):
+        self.reader = reader
+        self.sensors = reader.sensors
+        self._order = sorted(reader.frames)
+        self._pos = 0
+
+    def background(self) -> list[SensorShot]:
+        return self.reader.background()
+
+    def advance(self, t: float, phi1: float, phi2: float) -> list[SensorShot] | None:
+        done = None
+        while self._pos < len(self._order):
+            k = self._order[self._pos]
+            rows = self.reader.frames[k]
+            if t + 1e-9 < max(r[1] for r in rows):
+                break
+            done = self.reader.frame(k)
+            self._pos += 1
+        return done
+
+
+class LidarPipeline:
+    def __init__(self, source: SimulatedRig | ReplayedRig, extractor_kw: dict | None = None):
+        self.source = source
+        sensors = source.sensors
+        bg = world_points(source.background(), sensors)
+        calib = {i: s.T_world_sensor for i, s in enumerate(sensors)}
+        self.extractor = ArmExtractor(calib, bg, **(extractor_kw or {}))
+        self.output: Output | None = None
+        self.frames = 0
+
+    def step(self, t: float, phi1: float = math.nan, phi2: float = math.nan) -> Output | None:
+        """Advance to time t; a new output when a frame completed (None otherwise)."""
+        shots = self.source.advance(t, phi1, phi2)
+        if shots is None:
+            return None
+        est = self.extractor.process(shots, t_ref=float(np.mean([s.time for s in shots])))
+        self.output = Output(est, t)
+        self.frames += 1
+        return self.output
