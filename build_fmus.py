@@ -132,6 +132,7 @@ def main(argv=None) -> int:
     ap.add_argument("--interface-doc", action="store_true",
                     help="also rewrite the port tables of docs/interfaces.md from the built FMUs")
     args = ap.parse_args(argv)
+    args.out = args.out.resolve()   # paths written into generated scenario files must not be relative
     known = list(PYTHON_FMUS) + sorted(C_FMUS)
     unknown = sorted(set(args.names) - set(known))
     if unknown:
