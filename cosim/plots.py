@@ -25,20 +25,27 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
+def _time_plot(result, out: Path, name: str, title: str, ylabel: str, lines) -> Path | None:
+    """One figure over time: `lines` are (column, label, matplotlib style keywords) drawn where recorded;
+    None if the first (main) column was not recorded."""
+    if not _has(result, lines[0][0]):
+        return None
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for col, label, style in lines:
+        if _has(result, col):
+            ax.plot(result["time"], result[col], label=label, **style)
+    ax.set(xlabel="time (s)", ylabel=ylabel, title=title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    return _save(fig, out / name)
+
+
 def plot_run(result: np.ndarray, out: Path, title: str) -> list[Path]:
-    t = result["time"]
-    written = []
-    if _has(result, "Arm.phi1", "Arm.phi2"):
-        fig, ax = plt.subplots(figsize=(8, 4))
-        for col, label in (("Arm.phi1", "phi1 upper arm"), ("Arm.phi2", "phi2 forearm")):
-            ax.plot(t, result[col], label=label)
-        for col, label in (("Task.phi1_ref", "phi1 ref"), ("Task.phi2_ref", "phi2 ref")):
-            if _has(result, col):
-                ax.plot(t, result[col], "--", lw=0.8, label=label)
-        ax.set(xlabel="time (s)", ylabel="angle from downward vertical (rad)", title=f"{title}: segment angles")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-        written.append(_save(fig, out / "angles.png"))
+    ref, main, thin = {"ls": "--", "lw": 0.8}, {}, {"lw": 0.8}
+    written = [_time_plot(result, out, "angles.png", f"{title}: segment angles",
+                          "angle from downward vertical (rad)",
+                          [("Arm.phi1", "phi1 upper arm", main), ("Arm.phi2", "phi2 forearm", main),
+                           ("Task.phi1_ref", "phi1 ref", ref), ("Task.phi2_ref", "phi2 ref", ref)])]
     if _has(result, "Arm.x_hand", "Arm.z_hand"):
         fig, ax = plt.subplots(figsize=(5, 5))
         if _has(result, "Task.x_hand_ref", "Task.z_hand_ref"):
@@ -49,22 +56,8 @@ def plot_run(result: np.ndarray, out: Path, title: str) -> list[Path]:
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8)
         written.append(_save(fig, out / "hand_path.png"))
-    if _has(result, "Task.M1"):
-        fig, ax = plt.subplots(figsize=(8, 4))
-        ax.plot(t, result["Task.M1"], label="M1 shoulder (servo)")
-        if _has(result, "Muscles.M2"):
-            ax.plot(t, result["Muscles.M2"], lw=0.8, label="M2 elbow (muscles)")
-        ax.set(xlabel="time (s)", ylabel="torque (N·m)", title=f"{title}: shoulder torque M1")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-        written.append(_save(fig, out / "shoulder_torque.png"))
-    if _has(result, "Cobot.F_sup"):
-        fig, ax = plt.subplots(figsize=(8, 4))
-        ax.plot(t, result["Cobot.F_sup"], label="F_sup (applied)")
-        if _has(result, "Cobot.F_demand"):
-            ax.plot(t, result["Cobot.F_demand"], "--", lw=0.8, label="demand")
-        ax.set(xlabel="time (s)", ylabel="force (N)", title=f"{title}: support force")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-        written.append(_save(fig, out / "support_force.png"))
-    return written
+    written.append(_time_plot(result, out, "shoulder_torque.png", f"{title}: shoulder torque M1", "torque (N·m)",
+                              [("Task.M1", "M1 shoulder (servo)", main), ("Muscles.M2", "M2 elbow (muscles)", thin)]))
+    written.append(_time_plot(result, out, "support_force.png", f"{title}: support force", "force (N)",
+                              [("Cobot.F_sup", "F_sup (applied)", main), ("Cobot.F_demand", "demand", ref)]))
+    return [w for w in written if w is not None]
