@@ -6,7 +6,8 @@
    the same FMUs in a plain loop with the same schedule, fed the very inputs
    the master fed them (captured in a first run), so the FMUs do identical work.
    Goal <= 1.25.
-2. Real-time factor of `free` at its 1 ms base step, as `cosim run` reports it
+2. Where the time goes: the bare loop again, each call timed, per component.
+3. Real-time factor of `free` at its 1 ms base step, as `cosim run` reports it
    (simulated seconds per wall second of the stepping loop). Goal >= 20.
 
     python bench/bench_master.py [--seconds 10]
@@ -65,8 +66,10 @@ def timed_master(seconds: float) -> float:
     return outcome.wall_time
 
 
-def timed_bare_loop(seconds: float, captured) -> float:
-    """The same FMUs, same schedule, same inputs: only the FMI calls, no master."""
+def timed_bare_loop(seconds: float, captured, breakdown: dict | None = None) -> float:
+    """The same FMUs, same schedule, same inputs: only the FMI calls, no master.
+    With `breakdown`, each call is timed and summed per (component, call) into it
+    (the timers cost a little; the returned wall time then includes them)."""
     m = Master(shortened(seconds))
     m.initialize()
     schedule = m._schedule()
@@ -81,18 +84,41 @@ def timed_bare_loop(seconds: float, captured) -> float:
     due_names = [[c.name for c, _, _ in due] for due in schedule]
     steps = {name: m.sc.step_multiple(name) * h for name in m.components}
     memmove = ctypes.memmove
-    t0 = time.perf_counter()
-    for n in range(m.sc.n_steps):
-        t = m.sc.start + n * h
-        for name in due_names[n % period]:
-            sets, do_step, cc, gets, feed = plans[name]
-            for (fn, c, vr, k, values), data in zip(sets, next(feed)):
-                memmove(values, data, len(data))
-                fn(c, vr, k, values)
-            do_step(cc, t, steps[name], 1)
-            for fn, c, vr, k, values in gets:
-                fn(c, vr, k, values)
-    wall = time.perf_counter() - t0
+    clock = time.perf_counter
+    t0 = clock()
+    if breakdown is None:
+        for n in range(m.sc.n_steps):
+            t = m.sc.start + n * h
+            for name in due_names[n % period]:
+                sets, do_step, cc, gets, feed = plans[name]
+                for (fn, c, vr, k, values), data in zip(sets, next(feed)):
+                    memmove(values, data, len(data))
+                    fn(c, vr, k, values)
+                do_step(cc, t, steps[name], 1)
+                for fn, c, vr, k, values in gets:
+                    fn(c, vr, k, values)
+    else:
+        for name in m.components:
+            for call in ("set", "doStep", "get"):
+                breakdown[(name, call)] = 0.0
+        for n in range(m.sc.n_steps):
+            t = m.sc.start + n * h
+            for name in due_names[n % period]:
+                sets, do_step, cc, gets, feed = plans[name]
+                a = clock()
+                for (fn, c, vr, k, values), data in zip(sets, next(feed)):
+                    memmove(values, data, len(data))
+                    fn(c, vr, k, values)
+                b = clock()
+                do_step(cc, t, steps[name], 1)
+                d = clock()
+                for fn, c, vr, k, values in gets:
+                    fn(c, vr, k, values)
+                e = clock()
+                breakdown[(name, "set")] += b - a
+                breakdown[(name, "doStep")] += d - b
+                breakdown[(name, "get")] += e - d
+    wall = clock() - t0
     m.close()
     return wall
 
@@ -113,6 +139,15 @@ def main(argv=None) -> int:
     print(f"master loop            {master:8.3f} s wall")
     print(f"bare FMI calls loop    {bare:8.3f} s wall")
     print(f"master overhead ratio  {master / bare:8.3f}   (goal <= 1.25)")
+    calls: dict = {}
+    timed_bare_loop(args.seconds, captured, calls)
+    print(f"where the time goes: microseconds of wall time per simulated millisecond (bare loop)")
+    print(f"  {'component':10s} {'set':>7s} {'doStep':>7s} {'get':>7s}")
+    for name in dict.fromkeys(n for n, _ in calls):
+        row = [1e3 * calls[(name, k)] / args.seconds for k in ("set", "doStep", "get")]
+        print(f"  {name:10s} " + " ".join(f"{x:7.2f}" for x in row))
+    total = 1e3 * sum(calls.values()) / args.seconds
+    print(f"  {'all':10s} {total:7.2f}  -> at most {1e3 / total:.1f} x real time for these FMUs")
 
     from cosim.runner import run_scenario
     summary, _ = run_scenario("free", None)
