@@ -98,6 +98,7 @@ def picture(path: Path, sample) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
     shots, e, rig = sample
     cloud = merge(shots, {i: s.T_world_sensor for i, s in enumerate(rig.sensors)})
     P = cloud.point.positions.numpy()
@@ -110,9 +111,14 @@ def picture(path: Path, sample) -> None:
         ax.scatter(P[m, 0], P[m, 1], P[m, 2], s=0.5, label=rig.sensors[i].name)
     pts = kin.forward(e.phi1, e.phi2, 0.3, 0.3)
     chain = np.array([[0, 0, 0], [pts.x_elbow, 0, pts.z_elbow], [pts.x_hand, 0, pts.z_hand]])
-    ax.plot(chain[:, 0], chain[:, 1], chain[:, 2], "k-o", lw=2.5, label="fitted arm")
+    ax.plot(chain[:, 0], chain[:, 1], chain[:, 2], "k-o", lw=2.5, ms=4)
     ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title="merged frame, coloured by sensor")
-    ax.legend(fontsize=6, loc="upper left")
+    # proxy handles: 3-D artists make legend markers of unpredictable size
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    handles = [Line2D([], [], ls="", marker="o", ms=4, color=colours[i % len(colours)], label=s.name)
+               for i, s in enumerate(rig.sensors)]
+    handles.append(Line2D([], [], color="k", marker="o", ms=4, lw=2.5, label="fitted arm"))
+    fig.legend(handles=handles, fontsize=7, loc="lower center", ncol=len(handles))
     ax2 = fig.add_subplot(1, 2, 2)
     band = near & (np.abs(P[:, 1]) < 0.1)
     for i in range(len(rig.sensors)):
@@ -120,7 +126,7 @@ def picture(path: Path, sample) -> None:
         ax2.scatter(P[m, 0], P[m, 2], s=0.5)
     ax2.plot(chain[:, 0], chain[:, 2], "k-o", lw=2.5)
     ax2.set(xlabel="x (m)", ylabel="z (m)", title="points near the arm plane, fitted chain", aspect="equal")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.06, 1, 1))   # room for the legend below
     fig.savefig(path, dpi=120)
     plt.close(fig)
 

@@ -44,6 +44,7 @@ MODEL = ROOT / "build" / "models" / "mpc_model.npz"
 T_FROM, T_STOP, A_CONTACT, F_CAP = 12.0, 60.0, 0.2, 150.0
 REF = -4.859            # as in cosim/scenarios/mpc.toml
 LEAD = 0.008 + 1 / (2 * np.pi * 8.0)   # the cobot's transport delay + lag time constant
+SAMPLE = 0.01           # s, the controller's sample period: F_cmd changes at most once per sample
 
 
 RECORD = ["Task.M1", "Task.M1_meas", "Task.phase", "Cobot.F_sup", "Cobot.F_demand", "Arm.x_hand", "Arm.z_hand",
@@ -213,7 +214,7 @@ def main(argv=None) -> int:
         robust[name] = {"M1_std_unsupported_Nm": m1_std(u_res), "M1_std_mpc_Nm": m1_std(r),
                         "reduction_percent": 100 * (1 - m1_std(r) / m1_std(u_res)),
                         "F_cmd_min_N": float(F.min()), "F_cmd_max_N": float(F.max()),
-                        "F_cmd_max_rate_N_per_s": float(np.max(np.abs(np.diff(F))) / 0.001),
+                        "F_cmd_max_rate_N_per_s": float(np.max(np.abs(np.diff(F))) / SAMPLE),
                         "status_counts": {str(int(s)): int(n) for s, n in
                                           zip(*np.unique(r["Controller.status"], return_counts=True))},
                         "M1_max_abs_Nm": float(np.max(np.abs(r["Task.M1"][r["time"] >= T_FROM])))}
