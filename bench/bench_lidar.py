@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import sys
@@ -34,6 +33,7 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from cosim.cli import exit_process  # noqa: E402
 from models import kinematics as kin  # noqa: E402
 from models.lidar.extraction import merge  # noqa: E402
 from models.lidar.pipeline import LidarPipeline, SimulatedRig  # noqa: E402
@@ -176,10 +176,7 @@ def main(argv=None) -> int:
     (args.out / "summary.json").write_text(json.dumps([{k: v for k, v in r.items() if not k.startswith("_")}
                                                        for r in results], indent=2) + "\n")
     print(text)
-    from cosim.components import remove_extracted
-    remove_extracted()
-    sys.stdout.flush()
-    os._exit(0)
+    exit_process(0)
 
 
 if __name__ == "__main__":

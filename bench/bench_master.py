@@ -25,6 +25,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from cosim.cli import exit_process  # noqa: E402
 from cosim.components import Component  # noqa: E402
 from cosim.config import load_scenario  # noqa: E402
 from cosim.execution import Master  # noqa: E402
@@ -153,10 +154,7 @@ def main(argv=None) -> int:
     summary, _ = run_scenario("free", None)
     print(f"free, full {summary['stop_time']:g} s at {summary['base_step'] * 1e3:g} ms base step: "
           f"real-time factor {summary['real_time_factor']:.1f}   (goal >= 20)")
-    from cosim.components import remove_extracted
-    remove_extracted()
-    sys.stdout.flush()
-    os._exit(0)   # see cosim.cli.entry: skip pythonfmu's interpreter-shutdown hazards
+    exit_process(0)
 
 
 if __name__ == "__main__":

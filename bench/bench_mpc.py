@@ -33,6 +33,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from cosim.cli import exit_process  # noqa: E402
 from cosim.metrics import whole_cycles  # noqa: E402
 from cosim.runner import run_scenario  # noqa: E402
 from models.mpc import MpcSettings, SurrogateMPC  # noqa: E402
@@ -250,10 +251,7 @@ def main(argv=None) -> int:
               f"MPC / oracle residual: {m / o:.2f}; oracle ILC iterations: " + ", ".join(f"{h:.3f}" for h in history)]
     (out / "report.md").write_text("# HAVOK-MPC report\n\n" + "\n".join(lines) + "\n")
     print("\n".join(lines))
-    from cosim.components import remove_extracted
-    remove_extracted()
-    sys.stdout.flush()
-    os._exit(0)
+    exit_process(0)
 
 
 if __name__ == "__main__":

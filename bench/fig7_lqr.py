@@ -9,7 +9,6 @@ attenuation), and writes results/fig7/fig7.png.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from cosim.cli import exit_process  # noqa: E402
 from cosim.runner import run_scenario  # noqa: E402
 
 
@@ -56,10 +56,7 @@ def main(argv=None) -> int:
     print(f"RMS hand-x deviation from the operating point: free {r_free * 1e3:.3f} mm, "
           f"LQR {r_lqr * 1e3:.3f} mm, ratio {r_lqr / r_free:.3f} "
           f"(attenuation {100 * (1 - r_lqr / r_free):.1f} %, goal >= 80 %); plot {args.out / 'fig7.png'}")
-    from cosim.components import remove_extracted
-    remove_extracted()
-    sys.stdout.flush()
-    os._exit(0)
+    exit_process(0)
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ import argparse
 import os
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 from .config import ScenarioError
 
@@ -84,10 +85,14 @@ def main(argv=None) -> int:
 
 
 def entry() -> None:
-    """Console-script entry. Ends the process without interpreter finalisation:
-    pythonfmu's embedded-interpreter bookkeeping can corrupt the heap at shutdown
-    (PythonFMU issue #228) after all results are safely written."""
-    code = main()
+    """Console-script entry."""
+    exit_process(main())
+
+
+def exit_process(code: int) -> NoReturn:
+    """End the process without interpreter finalisation, once all results are
+    written: pythonfmu's embedded-interpreter bookkeeping can corrupt the heap at
+    shutdown (PythonFMU issue #228). Scripts that load Python FMUs end with this."""
     from .components import remove_extracted
     remove_extracted()
     sys.stdout.flush()

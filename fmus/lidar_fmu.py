@@ -6,7 +6,6 @@ spacing of the sensors' triggers, 1/30 s / number of sensors): each sensor fires
 at the first step at or after its trigger instant. Outputs change at 30 Hz and
 hold in between.
 """
-import math
 
 from fmus.fmu_base import PortSlave, input_port, output, parameter
 from models.lidar.pipeline import LidarPipeline, ReplayedRig, SimulatedRig

@@ -17,7 +17,6 @@ static muscle model with co-contraction.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 

@@ -9,7 +9,7 @@ from models.lidar import calibration as cal
 from models.lidar.extraction import ArmExtractor, SensorShot
 from models.lidar.pipeline import LidarPipeline, ReplayedRig, SimulatedRig, world_points
 from models.lidar.replay import ReplayReader, ReplayWriter
-from models.lidar.rig import ArmGeometry, Rig, SceneOptions, layout
+from models.lidar.rig import ArmGeometry, Rig, layout
 
 POSES = [(-0.2355, 0.3934), (1.0, 1.5), (2.6, 3.5), (0.5, 0.6), (-0.6, -0.1)]
 

@@ -1,10 +1,8 @@
 """The master with small FMUs built in the tests: coupling order, multi-rate timing,
 errors, interface checks and bad scenario files."""
 import json
-import math
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -1,8 +1,6 @@
 """HAVOK-MPC: limits under any input, tracking on the surrogate, Python vs C-source FMU."""
-import ctypes
 import math
 import re
-import shutil
 import subprocess
 import zipfile
 

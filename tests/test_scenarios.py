@@ -1,6 +1,5 @@
 """The shipped scenarios through the command line, as a user runs them."""
 import json
-import math
 import shutil
 import subprocess
 import sys
