@@ -3,8 +3,8 @@
 
 Runs the `sysid` (training) and `sysid_val` (validation: another PRBS seed,
 +0.5 kg payload) scenarios unless their results exist, identifies each method
-from support force demand to measured shoulder torque at 10 ms, and for each:
-`cosim validate` writes the fit figures (JSON) and a plot of measured vs
+from support force demand to measured shoulder torque at 10 ms, saves the model,
+and for each: `cosim validate` writes the fit figures (JSON) and a plot of measured vs
 predicted torque. Prints and writes (report.md) the table: one-step,
 0.5 s-ahead and free-run fit, identification time (1 kHz data in memory ->
 model, block means included), free-run simulation time of the 60 s and the
@@ -31,17 +31,15 @@ from models.sysid import ARX, DMDc, ERA, HAVOKc, N4SID, load_csv  # noqa: E402
 INPUT, OUTPUT, DT = "Cobot.F_demand", "Task.M1_meas", 0.01
 PERIOD = round(6.0 / DT)   # the task period, 6 s
 
-METHODS = {   # name -> (identifier, cosim identify flags, what it is)
-    "havokc": (lambda: HAVOKc(q=50, p=50, period=PERIOD), "--method havokc --delays 50 --period 6",
+METHODS = {   # name -> (identifier, what it is); `cosim identify --method ...` builds the same ones
+    "havokc": (lambda: HAVOKc(q=50, p=50, period=PERIOD),
                "HAVOKc, periodic embedding (task period 6 s), 50+50 delays"),
-    "havokc-plain": (lambda: HAVOKc(q=100, p=100), "--method havokc --delays 100",
-                     "HAVOKc without the period, 100+100 delays"),
-    "arx": (lambda: ARX(50, 51, period=PERIOD), "--method arx --delays 50 --period 6",
-            "ARX on period differences, na = 50, nb = 51"),
-    "arx-plain": (lambda: ARX(100, 101), "--method arx --delays 100", "ARX, na = 100, nb = 101"),
-    "era": (lambda: ERA(lags=100), "--method era --delays 100", "OKID/ERA, 100 observer lags, order by rule"),
-    "n4sid": (lambda: N4SID(block_rows=30), "--method n4sid --block-rows 30", "N4SID, 30 block rows, order by rule"),
-    "dmdc": (lambda: DMDc(), "--method dmdc", "DMDc on the measured output"),
+    "havokc-plain": (lambda: HAVOKc(q=100, p=100), "HAVOKc without the period, 100+100 delays"),
+    "arx": (lambda: ARX(50, 51, period=PERIOD), "ARX on period differences, na = 50, nb = 51"),
+    "arx-plain": (lambda: ARX(100, 101), "ARX, na = 100, nb = 101"),
+    "era": (lambda: ERA(lags=100), "OKID/ERA, 100 observer lags, order by rule"),
+    "n4sid": (lambda: N4SID(block_rows=30), "N4SID, 30 block rows, order by rule"),
+    "dmdc": (lambda: DMDc(), "DMDc on the measured output"),
 }
 
 
@@ -72,13 +70,11 @@ def main(argv=None) -> int:
           f"{platform.python_version()}; training {raw.n} samples at {raw.dt * 1e3:g} ms "
           f"(CSV parsing {t_load:.2f} s, not counted); co-simulation of sysid_val: {cosim_wall:.2f} s wall")
     rows = []
-    for name, (make, flags, what) in METHODS.items():
+    for name, (make, what) in METHODS.items():
         t0 = time.perf_counter()
-        make().fit(raw.resampled(DT))                      # identification time: 1 kHz in memory -> model
+        identified = make().fit(raw.resampled(DT)).model   # identification time: 1 kHz in memory -> model
         t_ident = time.perf_counter() - t0
-        model = args.out / f"{name}.npz"
-        cosim("identify", str(runs["sysid"] / "results.csv"), "--input", INPUT, "--output", OUTPUT,
-              "--dt", str(DT), *flags.split(), "--out", str(model), "--force")
+        model = identified.save(args.out / f"{name}.npz")
         cosim("validate", str(model), str(runs["sysid_val"] / "results.csv"), "--json",
               str(args.out / f"{name}.json"), "--plot", str(args.out / f"{name}.png"))
         v = json.loads((args.out / f"{name}.json").read_text())

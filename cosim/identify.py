@@ -99,25 +99,20 @@ def cmd_validate(args) -> int:
 
 
 def plot_validation(path: Path, data, model, series, report) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .plots import plt, save_figure
     t = np.arange(data.n) * data.dt
     fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
     names = {"1step": "one-step prediction", "horizon": f"{report['horizon_s']:g} s-ahead prediction",
              "freerun": "free-run simulation"}
-    keys = {"1step": "fit_1step", "horizon": "fit_horizon", "freerun": "fit_freerun"}
     for ax, (kind, (k, yhat)) in zip(axes, series.items()):
         ax.plot(t, data.y[:, 0], color="0.3", lw=0.8, label="measured")
-        ax.plot(t[k], yhat[:, 0], lw=0.8, label=f"{names[kind]} (fit {report[keys[kind]]:.1f} %)")
+        ax.plot(t[k], yhat[:, 0], lw=0.8, label=f"{names[kind]} (fit {report[f'fit_{kind}']:.1f} %)")
         ax.set_ylabel(data.output_names[0])
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time (s)")
     fig.suptitle(f"{report['method']} ({report['states']} states) on {Path(report['data']).name}")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def add_parsers(sub) -> None:

@@ -18,7 +18,8 @@ def _has(result, *cols):
     return all(c in result.dtype.names for c in cols)
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
+    """Write a figure as PNG and release it."""
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -37,7 +38,7 @@ def _time_plot(result, out: Path, name: str, title: str, ylabel: str, lines) -> 
     ax.set(xlabel="time (s)", ylabel=ylabel, title=title)
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    return _save(fig, out / name)
+    return save_figure(fig, out / name)
 
 
 def plot_run(result: np.ndarray, out: Path, title: str) -> list[Path]:
@@ -55,7 +56,7 @@ def plot_run(result: np.ndarray, out: Path, title: str) -> list[Path]:
         ax.set(xlabel="x (m)", ylabel="z (m)", title=f"{title}: hand path", aspect="equal")
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8)
-        written.append(_save(fig, out / "hand_path.png"))
+        written.append(save_figure(fig, out / "hand_path.png"))
     written.append(_time_plot(result, out, "shoulder_torque.png", f"{title}: shoulder torque M1", "torque (N·m)",
                               [("Task.M1", "M1 shoulder (servo)", main), ("Muscles.M2", "M2 elbow (muscles)", thin)]))
     written.append(_time_plot(result, out, "support_force.png", f"{title}: support force", "force (N)",

@@ -47,9 +47,7 @@ class ARX:
         window = Window(self.na, self.nb - 1, ny, nu, P)
         A, B, C, D = assemble_periodic(A_d, B_d, C_d, window) if P else (A_d, B_d, C_d, np.zeros((ny, nu)))
         meta = {"method": self.method, "na": self.na, "nb": self.nb, "period_samples": P, "ridge": self.ridge,
-                "dt": data.dt, "input_names": data.input_names, "output_names": data.output_names,
-                "training_data": data.source, "training_sha256": data.sha256(), "training_samples": data.n,
-                "fit_time_s": time.perf_counter() - t0}
+                **data.provenance(), "fit_time_s": time.perf_counter() - t0}
         self.model = WindowModel(A, B, C, D, data.dt, window=window, meta=meta, u_offset=u_off, y_offset=y_off)
         return self
 

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +45,15 @@ class IOData:
         h.update(np.ascontiguousarray(self.u).tobytes())
         h.update(np.ascontiguousarray(self.y).tobytes())
         return h.hexdigest()
+
+    def provenance(self) -> dict:
+        """What a model's meta records about its training data."""
+        return {"dt": self.dt, "input_names": self.input_names, "output_names": self.output_names,
+                "training_data": self.source, "training_sha256": self.sha256(), "training_samples": self.n}
+
+    def head(self, n: int) -> "IOData":
+        """The first n samples."""
+        return replace(self, u=self.u[:n], y=self.y[:n])
 
     def resampled(self, dt: float) -> "IOData":
         """Sample period `dt`, an integer multiple of the current one, by block means

@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from .data import IOData
-from .embedding import gavish_donoho_rank, offsets
+from .embedding import centered, gavish_donoho_rank
 from .model import Window, WindowModel
 
 
@@ -25,16 +25,13 @@ class DMDc:
     def fit(self, data: IOData) -> "DMDc":
         t0 = time.perf_counter()
         ny, nu = data.y.shape[1], data.u.shape[1]
-        u_off, y_off = offsets(data, self.center)
-        y, u = data.y - y_off, data.u - u_off
+        u_off, y_off, u, y = centered(data, self.center)
         Omega = np.vstack([y[:-1].T, u[:-1].T])
         U, S, Vt = np.linalg.svd(Omega, full_matrices=False)
         r = self.rank or gavish_donoho_rank(S, Omega.shape)
         G = y[1:].T @ Vt[:r].T @ np.diag(1 / S[:r]) @ U[:, :r].T
         A, B = G[:, :ny], G[:, ny:]
-        meta = {"method": self.method, "rank": r, "dt": data.dt, "input_names": data.input_names,
-                "output_names": data.output_names, "training_data": data.source,
-                "training_sha256": data.sha256(), "training_samples": data.n, "fit_time_s": time.perf_counter() - t0}
+        meta = {"method": self.method, "rank": r, **data.provenance(), "fit_time_s": time.perf_counter() - t0}
         self.model = WindowModel(A, B, np.eye(ny), np.zeros((ny, nu)), data.dt, window=Window(1, 0, ny, nu),
                                  meta=meta, u_offset=u_off, y_offset=y_off)
         return self

@@ -1,4 +1,4 @@
-"""Pieces shared by the window-based methods: rank rule, scaling, periodic assembly."""
+"""Pieces shared by the identification methods: rank rules, centring, scaling, periodic assembly."""
 from __future__ import annotations
 
 import numpy as np
@@ -13,7 +13,7 @@ def gavish_donoho_rank(s: np.ndarray, shape: tuple[int, int], rel_floor: float =
     numerically zero (noise-free data)."""
     m, n = sorted(shape)
     if m < 10:   # too few singular values for a noise bulk: numerical rank only
-        return max(1, int(np.sum(s > rel_floor * s[0])))
+        return numerical_rank(s, rel_floor)
     beta = m / n
     omega = 0.56 * beta ** 3 - 0.95 * beta ** 2 + 1.82 * beta + 1.43
     tau = max(omega * np.median(s), rel_floor * s[0])
@@ -50,6 +50,12 @@ def offsets(data, center: bool) -> tuple[np.ndarray, np.ndarray]:
     if center:
         return data.u.mean(axis=0), data.y.mean(axis=0)
     return np.zeros(data.u.shape[1]), np.zeros(data.y.shape[1])
+
+
+def centered(data, center: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(u_offset, y_offset, u - u_offset, y - y_offset), offsets as in `offsets`."""
+    u_off, y_off = offsets(data, center)
+    return u_off, y_off, data.u - u_off, data.y - y_off
 
 
 def periodic_difference(x: np.ndarray, period: int) -> np.ndarray:

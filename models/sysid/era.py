@@ -16,7 +16,7 @@ import control
 import numpy as np
 
 from .data import IOData
-from .embedding import gavish_donoho_rank
+from .embedding import centered, gavish_donoho_rank
 from .model import LatentModel
 
 
@@ -52,20 +52,21 @@ class ERA:
     def fit(self, data: IOData) -> "ERA":
         t0 = time.perf_counter()
         ny, nu = data.y.shape[1], data.u.shape[1]
-        u_off, y_off = data.u.mean(axis=0), data.y.mean(axis=0)
-        Y, Yo = okid_markov(data.u - u_off, data.y - y_off, self.lags, self.n_markov)
+        u_off, y_off, u, y = centered(data, True)
+        Y, Yo = okid_markov(u, y, self.lags, self.n_markov)
         YY = Y.transpose(1, 2, 0)                                    # (ny, nu, n_markov + 1)
         half = self.n_markov // 2
-        _, S = control.eigensys_realization(YY, r=1, m=half, n=half - 1)
-        r = self.order or gavish_donoho_rank(S, (half * ny, half * nu))
+        if self.order:
+            r = self.order
+        else:   # the Hankel singular values do not depend on the order asked for
+            _, S = control.eigensys_realization(YY, r=1, m=half, n=half - 1)
+            r = gavish_donoho_rank(S, (half * ny, half * nu))
         sys_, S = control.eigensys_realization(YY, r=r, m=half, n=half - 1)
         A, B, C = np.asarray(sys_.A), np.asarray(sys_.B), np.asarray(sys_.C)
         K = self._predictor_gain(A, C, Yo)
         meta = {"method": self.method, "order": r, "okid_lags": self.lags, "markov_parameters": self.n_markov,
-                "hankel_singular_values": S[:min(len(S), 200)].tolist(), "dt": data.dt,
-                "input_names": data.input_names, "output_names": data.output_names,
-                "training_data": data.source, "training_sha256": data.sha256(), "training_samples": data.n,
-                "warmup": self.lags, "fit_time_s": time.perf_counter() - t0}
+                "hankel_singular_values": S[:min(len(S), 200)].tolist(), "warmup": self.lags,
+                **data.provenance(), "fit_time_s": time.perf_counter() - t0}
         self.model = LatentModel(A, B, C, Y[0], data.dt, meta=meta, u_offset=u_off, y_offset=y_off, K=K)
         return self
 

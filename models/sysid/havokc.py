@@ -47,13 +47,8 @@ class HavokcModel(WindowModel):
 
     @classmethod
     def from_arrays(cls, A, B, C, D, dt, extras, meta, u_offset, y_offset):
-        from .model import Window as W
-        return cls(A, B, C, D, dt, window=W(**meta["window"]), lift=extras["lift"], project=extras["project"],
+        return cls(A, B, C, D, dt, window=Window(**meta["window"]), lift=extras["lift"], project=extras["project"],
                    Xi_A=extras["Xi_A"], Xi_B=extras["Xi_B"], meta=meta, u_offset=u_offset, y_offset=y_offset)
-
-    @property
-    def rank(self) -> int:
-        return self.extras["Xi_A"].shape[0]
 
     def reduced(self):
         """The reduced form as a LinearModel on the state [v, y-buffer, u-buffer]; its
@@ -75,6 +70,8 @@ class HavokcModel(WindowModel):
     # fast paths: the reduced form, vectorised
     def predict(self, data: IOData, steps: int):
         w, e = self.window, self.extras
+        if w.period and steps >= w.period:
+            raise ValueError(f"prediction horizon {steps} >= period {w.period} samples")
         ks, X = self.states(data)
         ks, X = ks[ks + steps < data.n], X[:, ks + steps < data.n]
         u, y = self.deviations(data)
@@ -86,8 +83,6 @@ class HavokcModel(WindowModel):
             V = e["Xi_A"] @ V + e["Xi_B"] @ du.T
         Cd = (e["lift"][:w.ny]) @ V                      # newest entry of the (differenced) window
         yhat = Cd.T if not P else Cd.T + y[ks + steps - P]   # steps < P: y_{k+steps-P} is measured
-        if P and steps >= P:
-            raise ValueError(f"prediction horizon {steps} >= period {P} samples")
         return ks + steps, yhat + self.y_offset
 
     def free_run(self, data: IOData):
@@ -168,9 +163,7 @@ class HAVOKc:
         meta = {"method": self.method, "delays_output": self.q, "delays_input": self.p, "period_samples": P,
                 "rank": r, "rank_rule": "given" if self.rank else
                 "all past-input directions + Gavish-Donoho threshold on the output window",
-                "singular_values": S[:min(len(S), 200)].tolist(), "dt": data.dt,
-                "input_names": data.input_names, "output_names": data.output_names,
-                "training_data": data.source, "training_sha256": data.sha256(), "training_samples": data.n,
+                "singular_values": S[:min(len(S), 200)].tolist(), **data.provenance(),
                 "fit_time_s": time.perf_counter() - t0}
         self.model = HavokcModel(A, B, C, D, data.dt, window=window, lift=lift, project=project, Xi_A=Xi_A,
                                  Xi_B=Xi_B, meta=meta, u_offset=u_off, y_offset=y_off)

@@ -14,7 +14,7 @@ model class needs besides (offsets, window layout, K, reduced form).
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -64,7 +64,7 @@ class Window:
         return np.vstack(blocks)
 
     def to_json(self) -> dict:
-        return {"q": self.q, "p": self.p, "ny": self.ny, "nu": self.nu, "period": self.period}
+        return asdict(self)
 
 
 class LinearModel:
@@ -79,6 +79,7 @@ class LinearModel:
         self.meta = dict(meta or {})
         self.u_offset = np.zeros(self.nu) if u_offset is None else np.asarray(u_offset, float).ravel()
         self.y_offset = np.zeros(self.ny) if y_offset is None else np.asarray(y_offset, float).ravel()
+        self.extras: dict[str, np.ndarray] = {}   # method-specific arrays saved with the model
         # large window models are mostly shift registers: step them as sparse matrices
         self._A = sp.csr_matrix(self.A) if self.nx > 200 and np.count_nonzero(self.A) < 0.1 * self.A.size else self.A
 
@@ -126,7 +127,7 @@ class LinearModel:
         """(ks, X): sample indices and the state at each, using measurements up to and
         including y_k and inputs up to u_{k-1} (a filtered estimate for latent models)."""
         u, y = self.deviations(data)
-        K = self.extras.get("K") if hasattr(self, "extras") else None
+        K = self.extras.get("K")
         if K is None:
             raise ValueError("latent model without predictor gain K cannot estimate its state")
         x = np.zeros(self.nx)
@@ -170,14 +171,14 @@ class LinearModel:
 
     def free_run(self, data: IOData) -> tuple[np.ndarray, np.ndarray]:
         """Simulation from the state at the first usable sample with the measured inputs only."""
-        ks, X = self.states(data)
-        k0 = ks[0]
+        k0 = self.first
+        _, X = self.states(data.head(k0 + 1))   # only the initial state is needed
         return np.arange(k0, data.n), self.simulate(data.u[k0:], X[:, 0])
 
     # -- files ------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
         path = Path(path)
-        extras = getattr(self, "extras", {})
+        extras = self.extras
         meta = {**self.meta, "model_class": type(self).__name__}
         np.savez_compressed(path, A=self.A, B=self.B, C=self.C, D=self.D, dt=np.float64(self.dt),
                             meta=json.dumps(meta, default=float), u_offset=self.u_offset,
@@ -209,7 +210,6 @@ class WindowModel(LinearModel):
         super().__init__(*args, **kw)
         self.window = window
         self.meta["window"] = window.to_json()
-        self.extras = {}
 
     @property
     def first(self) -> int:

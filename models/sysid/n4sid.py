@@ -19,7 +19,7 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from .data import IOData
-from .embedding import gavish_donoho_rank, offsets
+from .embedding import centered, gavish_donoho_rank
 from .model import LatentModel
 
 
@@ -58,8 +58,7 @@ class N4SID:
     def fit(self, data: IOData) -> "N4SID":
         t0 = time.perf_counter()
         ny, nu = data.y.shape[1], data.u.shape[1]
-        u_off, y_off = offsets(data, self.center)
-        u, y = data.u - u_off, data.y - y_off
+        u_off, y_off, u, y = centered(data, self.center)
         i = self.block_rows
         j = data.n - 2 * i + 1
         if j < 10 * i * (nu + ny):
@@ -83,9 +82,7 @@ class N4SID:
         Q, S, R = cov[:order, :order], cov[:order, order:], cov[order:, order:]
         K, Kf = kalman_gains(A, C, Q, R, S, scale=float(np.mean(y.var(axis=0))))
         meta = {"method": self.method, "order": order, "block_rows": i, "singular_values": s.tolist(),
-                "dt": data.dt, "input_names": data.input_names, "output_names": data.output_names,
-                "training_data": data.source, "training_sha256": data.sha256(), "training_samples": data.n,
-                "warmup": i, "fit_time_s": time.perf_counter() - t0}
+                "warmup": i, **data.provenance(), "fit_time_s": time.perf_counter() - t0}
         self.model = LatentModel(A, B, C, D, data.dt, meta=meta, u_offset=u_off, y_offset=y_off, K=K, Kf=Kf)
         return self
 
