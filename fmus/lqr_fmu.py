@@ -38,6 +38,7 @@ class Lqr(PortSlave):
         v[i.spectral_radius] = float(max(abs(design.closed_loop_eigenvalues)))
         self._in = (i.phi1, i.phi2, i.dphi1, i.dphi2)
         self._step_outputs()
+        self._sample_period = v[i.sample_period]   # fixed parameter
         self._warned = False
 
     def _step_outputs(self):
@@ -48,8 +49,8 @@ class Lqr(PortSlave):
         self.control.enabled = bool(self.value("enabled"))
 
     def step(self, t, dt):
-        if not self._warned and abs(dt - self.value("sample_period")) > 1e-9:
+        if not self._warned and abs(dt - self._sample_period) > 1e-9:
             self.log(f"{self.instance_name}: stepped with {dt} s but designed for sample_period "
-                     f"{self.value('sample_period')} s")
+                     f"{self._sample_period} s")
             self._warned = True
         self._step_outputs()

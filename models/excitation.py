@@ -20,7 +20,7 @@ class PRBS:
     offset: float = 0.0
     clock: float = 0.05   # s
     seed: int = 0
-    _levels: list = field(default_factory=list, repr=False)
+    _levels: list = field(default_factory=list, init=False, repr=False)
     _rng: np.random.Generator = field(init=False, repr=False)
 
     def __post_init__(self):

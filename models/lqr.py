@@ -16,8 +16,9 @@ import numpy as np
 
 from .arm_parameters import ArmParameters
 from .arm_reference import linearize, static_pose
+from .task import M1_LOW, M2_LOW
 
-M1_OP, M2_OP = -1.2, 2.3   # N*m, the lower hand position of the task (paper, Sect. 8)
+M1_OP, M2_OP = M1_LOW, M2_LOW   # N*m: the operating point is the task's lower hand position (paper, Sect. 8)
 
 
 @dataclass
@@ -57,8 +58,8 @@ class LqrController:
         self.d, self.enabled, self.M_limit = design, enabled, M_limit
 
     def step(self, phi1: float, phi2: float, dphi1: float, dphi2: float) -> tuple[float, float]:
-        u = self.d.u_op.copy()
+        u = self.d.u_op
         if self.enabled:
-            u -= self.d.K @ (np.array([phi1, phi2, dphi1, dphi2]) - self.d.x_op)
+            u = u - self.d.K @ (np.array([phi1, phi2, dphi1, dphi2]) - self.d.x_op)
         lim = self.M_limit
-        return float(np.clip(u[0], -lim, lim)), float(np.clip(u[1], -lim, lim))
+        return min(max(float(u[0]), -lim), lim), min(max(float(u[1]), -lim), lim)

@@ -113,7 +113,8 @@ def prediction_matrices(model: WindowModel, N: int):
 class SurrogateMPC:
     """MPC on a single-input single-output window model; `step` gives one command."""
 
-    def __init__(self, model: WindowModel, settings: MpcSettings = MpcSettings()):
+    def __init__(self, model: WindowModel, settings: MpcSettings | None = None):
+        settings = settings or MpcSettings()
         if model.kind != "window":
             raise ValueError("the MPC needs a window model (HAVOKc, ARX or DMDc): its state is measured history")
         if model.nu != 1 or model.ny != 1:
@@ -129,7 +130,7 @@ class SurrogateMPC:
         M[np.arange(N), block] = 1.0
         k = min(settings.soft_points, N)   # spread over the horizon, last point included
         self.soft_rows = np.unique(np.round(np.linspace(N / k, N, k)).astype(int) - 1)
-        self.Phi, self.G = Phi, Gamma @ M
+        self.G = Gamma @ M
         self.e_off = float(model.y_offset[0]) - Gamma @ np.full(N, float(model.u_offset[0]))
         self._build(Phi)
         self.reset()
@@ -179,14 +180,13 @@ class SurrogateMPC:
         sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=z0 / scale, lam_x0=lam_x0 * scale,
                  lam_a0=lam_a0)
         self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0, lam_x0, lam_a0],
-                                    [sol["x"] * scale, sol["lam_x"] / scale, sol["lam_a"], free],
+                                    [sol["x"] * scale, sol["lam_x"] / scale, sol["lam_a"]],
                                     ["x", "r", "u_prev", "w", "z0", "lam_x0", "lam_a0"],
-                                    ["z", "lam_x", "lam_a", "y_free"])
-
-    def weights(self) -> np.ndarray:
+                                    ["z", "lam_x", "lam_a"])
         s = self.s
-        return np.array([s.q_track, s.r_move, s.F_cap, s.rate_limit * self.dt, s.y_min, s.y_max, s.w_slack,
-                         s.w_slack_l1])
+        self.du_max = s.rate_limit * self.dt             # N per sample
+        self.weights = np.array([s.q_track, s.r_move, s.F_cap, self.du_max, s.y_min, s.y_max, s.w_slack,
+                                 s.w_slack_l1])       # the QP's parameter vector w
 
     # -- running -------------------------------------------------------------------
     def reset(self) -> None:
@@ -198,7 +198,7 @@ class SurrogateMPC:
 
     def _ramp_down(self, status: MpcStatus) -> float:
         self.status = status
-        self.u_last = max(0.0, self.u_last - self.s.rate_limit * self.dt)
+        self.u_last = max(0.0, self.u_last - self.du_max)
         self.z[:] = self.u_last
         self.z[-1] = 0.0
         return self.u_last
@@ -207,14 +207,12 @@ class SurrogateMPC:
         """Command for the next sample from the window state x_k (None: history too short);
         the command of the previous call is the one applied now."""
         if x is None:
-            self.status = MpcStatus.WARMING_UP
-            self.u_last = max(0.0, self.u_last - self.s.rate_limit * self.dt)
-            return self.u_last
+            return self._ramp_down(MpcStatus.WARMING_UP)
         if not (math.isfinite(r) and np.all(np.isfinite(x))):
             return self._ramp_down(MpcStatus.INPUT_NOT_FINITE)
         t0 = time.perf_counter()
         try:
-            z, lam_x, lam_a, _ = self.function(x, r, self.u_last, self.weights(), self.z, self.lam_x, self.lam_a)
+            z, lam_x, lam_a = self.function(x, r, self.u_last, self.weights, self.z, self.lam_x, self.lam_a)
             z = np.asarray(z).ravel()
         except RuntimeError:
             self.solve_time = time.perf_counter() - t0
@@ -224,7 +222,7 @@ class SurrogateMPC:
             return self._ramp_down(MpcStatus.SOLVER_FAILED)
         self.z, self.lam_x, self.lam_a = z, np.asarray(lam_x).ravel(), np.asarray(lam_a).ravel()
         self.status = MpcStatus.OK
-        du = self.s.rate_limit * self.dt
+        du = self.du_max
         u = min(max(float(z[0]), self.u_last - du, 0.0), self.u_last + du, self.s.F_cap)   # safety layer
         self.u_last = u
         return u

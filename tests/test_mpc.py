@@ -21,7 +21,7 @@ def small_model():
     identified like the real one, so that property tests run fast."""
     rng = np.random.default_rng(3)
     n, P = 4000, 40
-    u = np.clip(20 + 15 * np.sign(rng.normal(size=n)).repeat(1)[:n], 0, 150)
+    u = np.clip(20 + 15 * np.sign(rng.normal(size=n)), 0, 150)
     y = np.zeros(n)
     for k in range(1, n):
         y[k] = 0.8 * y[k - 1] - 0.2 * 0.2 * u[k - 1]

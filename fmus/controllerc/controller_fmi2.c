@@ -53,7 +53,7 @@ typedef struct {
     int n_y, n_u;
     /* MPC */
     double *x, *w_qp;
-    double z[NZ], lam_x[NZ], lam_a[NA], z_out[NZ], lam_x_out[NZ], lam_a_out[NA], y_free[N_HORIZON];
+    double z[NZ], lam_x[NZ], lam_a[NA], z_out[NZ], lam_x_out[NZ], lam_a_out[NA];
     double u_last, weights[8];
     const casadi_real **arg;
     casadi_real **res;
@@ -224,29 +224,33 @@ static int settable(Instance *c, fmi2ValueReference vr) {
     return 0;
 }
 
+/* 1 if all of vr[0..n) are variables of `type` that may be set now; else logs and 0 */
+static int can_set(Instance *c, const fmi2ValueReference vr[], size_t n, char type, const char *call) {
+    size_t i;
+    for (i = 0; i < n; i++) {
+        if (vr[i] >= N_VR || VR_TYPE[vr[i]] != type || !settable(c, vr[i])) {
+            char msg[96];
+            snprintf(msg, sizeof msg, "ControllerC: %s on a variable that cannot be set now", call);
+            logf_(c, fmi2Error, msg);
+            return 0;
+        }
+    }
+    return 1;
+}
+
 fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
     Instance *c = (Instance *)comp;
     size_t i;
-    for (i = 0; i < n; i++) {
-        if (vr[i] >= N_VR || VR_TYPE[vr[i]] != 'R' || !settable(c, vr[i])) {
-            logf_(c, fmi2Error, "ControllerC: fmi2SetReal on a variable that cannot be set now");
-            return fmi2Error;
-        }
-        c->real[vr[i]] = v[i];
-    }
+    if (!can_set(c, vr, n, 'R', "fmi2SetReal")) return fmi2Error;
+    for (i = 0; i < n; i++) c->real[vr[i]] = v[i];
     return fmi2OK;
 }
 
 fmi2Status fmi2SetInteger(fmi2Component comp, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) {
     Instance *c = (Instance *)comp;
     size_t i;
-    for (i = 0; i < n; i++) {
-        if (vr[i] >= N_VR || VR_TYPE[vr[i]] != 'I' || !settable(c, vr[i])) {
-            logf_(c, fmi2Error, "ControllerC: fmi2SetInteger on a variable that cannot be set now");
-            return fmi2Error;
-        }
-        c->integer[vr[i]] = v[i];
-    }
+    if (!can_set(c, vr, n, 'I', "fmi2SetInteger")) return fmi2Error;
+    for (i = 0; i < n; i++) c->integer[vr[i]] = v[i];
     return fmi2OK;
 }
 
@@ -295,7 +299,7 @@ static void window_state(Instance *c) {
 static double ramp_down(Instance *c, int status) {
     int i;
     c->status = status;
-    c->u_last = fmax(0.0, c->u_last - c->real[VR_rate_limit] * MODEL_DT);
+    c->u_last = fmax(0.0, c->u_last - c->weights[3]);     /* weights[3]: the rate limit per sample */
     for (i = 0; i < NZ - 1; i++) c->z[i] = c->u_last;
     c->z[NZ - 1] = 0.0;
     return c->u_last;
@@ -304,15 +308,12 @@ static double ramp_down(Instance *c, int status) {
 static double mpc_decide(Instance *c, double r) {
     double du, u, t0;
     int i, flag, finite = 1;
-    if (c->n_y < HISTORY || c->n_u < HISTORY) {     /* warming up: the window is not full yet */
-        c->status = STATUS_WARMING_UP;
-        c->u_last = fmax(0.0, c->u_last - c->real[VR_rate_limit] * MODEL_DT);
-        return c->u_last;
-    }
+    if (c->n_y < HISTORY || c->n_u < HISTORY)       /* warming up: the window is not full yet */
+        return ramp_down(c, STATUS_WARMING_UP);
     window_state(c);
     c->arg[0] = c->x; c->arg[1] = &r; c->arg[2] = &c->u_last; c->arg[3] = c->weights;
     c->arg[4] = c->z; c->arg[5] = c->lam_x; c->arg[6] = c->lam_a;
-    c->res[0] = c->z_out; c->res[1] = c->lam_x_out; c->res[2] = c->lam_a_out; c->res[3] = c->y_free;
+    c->res[0] = c->z_out; c->res[1] = c->lam_x_out; c->res[2] = c->lam_a_out;
     t0 = wall_seconds();
     flag = mpc_step(c->arg, c->res, c->iw, c->w, 0);
     c->real[VR_solve_time] = wall_seconds() - t0;
@@ -322,7 +323,7 @@ static double mpc_decide(Instance *c, double r) {
     memcpy(c->lam_x, c->lam_x_out, sizeof c->lam_x);
     memcpy(c->lam_a, c->lam_a_out, sizeof c->lam_a);
     c->status = STATUS_OK;
-    du = c->real[VR_rate_limit] * MODEL_DT;
+    du = c->weights[3];
     /* safety layer, as min(max(z0, u_last - du, 0), u_last + du, F_cap) in models/mpc.py */
     u = fmax(fmax(c->z[0], c->u_last - du), 0.0);
     u = fmin(fmin(u, c->u_last + du), c->real[VR_F_cap]);
