@@ -67,7 +67,7 @@ def run(config: str, t, phi1, phi2, n_sensors: int, dead=(), width=160, height=1
         if shots is None:
             continue
         t0 = time.perf_counter()
-        e = ex.process(shots, t_ref=float(np.mean([s.time for s in shots])))
+        e = ex.process(shots)                  # refers to the frame's mean shot time
         extract_t.append(time.perf_counter() - t0)
         render_t.append(acc)
         acc = 0.0
@@ -80,8 +80,9 @@ def run(config: str, t, phi1, phi2, n_sensors: int, dead=(), width=160, height=1
     p1t, p2t = np.interp(tr, t, phi1), np.interp(tr, t, phi2)
     e1 = np.degrees(np.array([e.phi1 for e in est]) - p1t)
     e2 = np.degrees(np.array([e.phi2 for e in est]) - p2t)
-    hand_t = np.array([kin.forward(a, b, 0.3, 0.3)[2:] for a, b in zip(p1t, p2t)])
-    hand_e = np.array([kin.forward(e.phi1, e.phi2, 0.3, 0.3)[2:] for e in est])
+    g = rig.geo
+    hand_t = np.array([kin.forward(a, b, g.l1, g.l2)[2:] for a, b in zip(p1t, p2t)])
+    hand_e = np.array([e.points(g)[2:] for e in est])
     render_t, extract_t = np.array(render_t[3:]), np.array(extract_t[3:])
     return {"config": config, "frames": len(est), "valid_fraction": float(valid.mean()),
             "rms_phi1_deg": float(np.sqrt(np.mean(e1 ** 2))), "rms_phi2_deg": float(np.sqrt(np.mean(e2 ** 2))),
@@ -109,7 +110,7 @@ def picture(path: Path, sample) -> None:
     for i in range(len(rig.sensors)):
         m = near & (S == i)
         ax.scatter(P[m, 0], P[m, 1], P[m, 2], s=0.5, label=rig.sensors[i].name)
-    pts = kin.forward(e.phi1, e.phi2, 0.3, 0.3)
+    pts = e.points(rig.geo)
     chain = np.array([[0, 0, 0], [pts.x_elbow, 0, pts.z_elbow], [pts.x_hand, 0, pts.z_hand]])
     ax.plot(chain[:, 0], chain[:, 1], chain[:, 2], "k-o", lw=2.5, ms=4)
     ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title="merged frame, coloured by sensor")

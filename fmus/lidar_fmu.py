@@ -10,7 +10,7 @@ hold in between.
 from fmus.fmu_base import PortSlave, input_port, output, parameter
 from models.lidar.pipeline import LidarPipeline, ReplayedRig, SimulatedRig
 from models.lidar.replay import ReplayReader, ReplayWriter
-from models.lidar.rig import ArmGeometry, Rig, SceneOptions, layout
+from models.lidar.rig import ArmGeometry, Rig, layout
 
 G = ArmGeometry
 
@@ -54,11 +54,13 @@ class Lidar(PortSlave):
         else:
             sensors = layout(v[i.layout], v[i.width], v[i.height])
             dead = (v[i.dead_sensor],) if v[i.dead_sensor] >= 0 else ()
-            rig = Rig(sensors, geo, SceneOptions(cobot_link=bool(v[i.cobot_link])), v[i.noise_sigma], v[i.seed], dead)
+            rig = Rig(sensors, geo, None, v[i.noise_sigma], v[i.seed], dead)
             record = ReplayWriter(v[i.record_dir], sensors) if v[i.record_dir] else None
             source = SimulatedRig(rig, record)
         self.pipeline = LidarPipeline(source, {"geometry": geo})
         self.geo = geo
+        self._write = self.output_writer(("phi1_est", "phi2_est", "x_elbow_est", "z_elbow_est", "x_hand_est",
+                                          "z_hand_est", "valid", "n_points", "residual", "latency", "t_ref"))
 
     def step(self, t, dt):
         v, i = self.values, self.idx
@@ -66,11 +68,7 @@ class Lidar(PortSlave):
         if out is None:
             return
         e = out.estimate
-        pts = e.points(self.geo)
-        v[i.phi1_est], v[i.phi2_est] = e.phi1, e.phi2
-        v[i.x_elbow_est], v[i.z_elbow_est], v[i.x_hand_est], v[i.z_hand_est] = pts
-        v[i.valid], v[i.n_points], v[i.residual] = e.valid, e.n_points, e.residual
-        v[i.latency], v[i.t_ref] = out.latency, e.t_ref
+        self._write((e.phi1, e.phi2, *e.points(self.geo), e.valid, e.n_points, e.residual, out.latency, e.t_ref))
 
     def terminate(self):
         rec = getattr(self.pipeline.source, "record", None)

@@ -14,18 +14,19 @@ from models.lidar.rig import ArmGeometry, Rig, layout
 POSES = [(-0.2355, 0.3934), (1.0, 1.5), (2.6, 3.5), (0.5, 0.6), (-0.6, -0.1)]
 
 
-def extractor_for(rig):
+def extractor_for(rig, fit_geometry=None):
+    """An extractor for the rig; it fits with the rig's own geometry unless told otherwise."""
     sensors = rig.sensors
     bg = world_points([SensorShot(i, 0.0, rig.shoot(i, None, None)) for i in range(len(sensors))], sensors)
-    return ArmExtractor({i: s.T_world_sensor for i, s in enumerate(sensors)}, bg, rig.geo)
+    return ArmExtractor({i: s.T_world_sensor for i, s in enumerate(sensors)}, bg, fit_geometry or rig.geo)
 
 
 def wrapped_deg(a, b):
     return abs(math.degrees((a - b + math.pi) % (2 * math.pi) - math.pi))
 
 
-def static_errors(rig, poses=POSES):
-    ex = extractor_for(rig)
+def static_errors(rig, poses=POSES, fit_geometry=None):
+    ex = extractor_for(rig, fit_geometry)
     errs = []
     for p1, p2 in poses:
         shots = [SensorShot(i, s.trigger_offset, rig.shoot(i, p1, p2)) for i, s in enumerate(rig.sensors)]
@@ -51,10 +52,8 @@ def test_occluding_link_is_modelled():
     """Without the link in the fit model, its points pull the fit; with it, they do not."""
     rig = Rig(layout(8), noise_sigma=0.0, seed=5)
     with_model = static_errors(rig)
-    blind = Rig(layout(8), geometry=ArmGeometry(r_link=0.0), noise_sigma=0.0, seed=5)
-    blind.opts.cobot_link = True          # the link is in the scene ...
-    blind._arm = type(rig._arm)(ArmGeometry(), blind.opts)  # ... rendered with its real radius
-    without_model = static_errors(blind)  # ... but the fit does not know it
+    same_scene = Rig(layout(8), noise_sigma=0.0, seed=5)
+    without_model = static_errors(same_scene, fit_geometry=ArmGeometry(r_link=0.0))   # the fit ignores the link
     assert max(with_model) < 0.2 and max(without_model) > 2 * max(with_model)
 
 

@@ -11,12 +11,13 @@ composed onto the extrinsics.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import open3d as o3d
 
-from .rig import Rig, SceneOptions, SensorSpec, static_meshes
+from .rig import Rig, SceneOptions, SensorSpec, static_meshes, transform_points
 
 
 def save(path: str | Path, sensors: list[SensorSpec]) -> Path:
@@ -72,7 +73,7 @@ def refine(rough: list[SensorSpec], scans: list[np.ndarray], max_distance: float
             out.append(s)           # a dead sensor keeps its extrinsics
             continue
         T = np.asarray(s.T_world_sensor, float)
-        world = pts @ T[:3, :3].T + T[:3, 3]
+        world = transform_points(T, pts)
         lo, hi = TARGET_REGION
         near = np.all((world > lo) & (world < hi), axis=1)
         src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[near]))
@@ -81,7 +82,7 @@ def refine(rough: list[SensorSpec], scans: list[np.ndarray], max_distance: float
             reg = o3d.pipelines.registration.registration_icp(
                 src, model, d, T, o3d.pipelines.registration.TransformationEstimationPointToPlane(), crit)
             T = reg.transformation
-        out.append(SensorSpec(s.name, np.asarray(T), s.width, s.height, s.fov_deg, s.range_m, s.trigger_offset))
+        out.append(replace(s, T_world_sensor=np.asarray(T)))
     return out
 
 
@@ -89,10 +90,8 @@ def calibration_scans(sensors_true: list[SensorSpec], noise_sigma: float, seed: 
                       resolution: tuple | None = None) -> list[np.ndarray]:
     """Each sensor's view of the target (arm removed), several noisy shots stacked."""
     if resolution:
-        from dataclasses import replace
         sensors_true = [replace(s, width=resolution[0], height=resolution[1]) for s in sensors_true]
-    rig = Rig(sensors_true, options=SceneOptions(cobot_link=False, calibration_target=True, arm=False),
-              noise_sigma=noise_sigma, seed=seed)
+    rig = Rig(sensors_true, options=SceneOptions(calibration_target=True), noise_sigma=noise_sigma, seed=seed)
     return [np.vstack([rig.shoot(i, None, None) for _ in range(shots)]) for i in range(len(sensors_true))]
 
 
@@ -109,7 +108,7 @@ def perturb(sensors: list[SensorSpec], translation: float, angle_deg: float, see
         T = np.array(s.T_world_sensor, float)
         T[:3, :3] = R @ T[:3, :3]
         T[:3, 3] += d
-        out.append(SensorSpec(s.name, T, s.width, s.height, s.fov_deg, s.range_m, s.trigger_offset))
+        out.append(replace(s, T_world_sensor=T))
     return out
 
 

@@ -20,13 +20,13 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import open3d as o3d
 
 from .. import kinematics as kin
-from .rig import ArmGeometry
+from .rig import ArmGeometry, transform_points
 
 
 @dataclass
@@ -57,8 +57,7 @@ def merge(shots: list[SensorShot], calibration: dict[int, np.ndarray]) -> o3d.t.
     for s in shots:
         if len(s.points) == 0:
             continue
-        T = calibration[s.sensor]
-        pos.append(s.points @ T[:3, :3].T + T[:3, 3])
+        pos.append(transform_points(calibration[s.sensor], s.points))
         sid.append(np.full(len(s.points), s.sensor, np.int32))
         tim.append(np.full(len(s.points), s.time))
     pcd = o3d.t.geometry.PointCloud()
@@ -216,11 +215,14 @@ class ArmExtractor:
             h = t_ref - self.last.t_ref
             guess = [self.last.phi1 + self.last.dphi1 * h, self.last.phi2 + self.last.dphi2 * h,
                      self.last.dphi1, self.last.dphi2]
+        def good(theta, rms, n):
+            return n >= self.min_points and rms <= self.max_residual and bool(np.all(np.isfinite(theta)))
+
         theta, rms, n = self.fit(P, T, t_ref, guess)
-        if n < self.min_points or rms > self.max_residual or not np.all(np.isfinite(theta)):
+        if not good(theta, rms, n):
             if guess is not None:            # a tracking failure: retry from scratch
                 theta, rms, n = self.fit(P, T, t_ref, None)
-            if n < self.min_points or rms > self.max_residual or not np.all(np.isfinite(theta)):
+            if not good(theta, rms, n):
                 return self._hold(t_ref, n, rms)
         p1 = float(theta[0])
         p2 = kin.unwrap(float(theta[1]), p1)             # elbow flexion phi2 - phi1 in (-pi, pi]
@@ -232,7 +234,5 @@ class ArmExtractor:
 
     def _hold(self, t_ref, n=0, rms=math.inf) -> Estimate:
         """Invalid frame: the last estimate, flagged invalid (never NaN)."""
-        if self.last is None:
-            return Estimate(0.0, 0.0, 0.0, 0.0, t_ref, n, rms if math.isfinite(rms) else 0.0, False)
-        L = self.last
-        return Estimate(L.phi1, L.phi2, L.dphi1, L.dphi2, L.t_ref, n, rms if math.isfinite(rms) else 0.0, False)
+        held = self.last or Estimate(0.0, 0.0, 0.0, 0.0, t_ref, 0, 0.0, False)
+        return replace(held, n_points=n, residual=rms if math.isfinite(rms) else 0.0, valid=False)

@@ -12,12 +12,11 @@ import numpy as np
 
 from .extraction import ArmExtractor, Estimate, SensorShot
 from .replay import ReplayReader, ReplayWriter
-from .rig import FRAME_RATE_HZ, Rig, SensorSpec
+from .rig import FRAME_RATE_HZ, Rig, SensorSpec, transform_points
 
 
 def world_points(shots: list[SensorShot], sensors: list[SensorSpec]) -> np.ndarray:
-    pts = [s.points @ sensors[s.sensor].T_world_sensor[:3, :3].T + sensors[s.sensor].T_world_sensor[:3, 3]
-           for s in shots if len(s.points)]
+    pts = [transform_points(sensors[s.sensor].T_world_sensor, s.points) for s in shots if len(s.points)]
     return np.vstack(pts) if pts else np.zeros((0, 3))
 
 
@@ -71,6 +70,7 @@ class ReplayedRig:
         self.reader = reader
         self.sensors = reader.sensors
         self._order = sorted(reader.frames)
+        self._ends = [max(r[1] for r in reader.frames[k]) for k in self._order]   # each frame's last shot time
         self._pos = 0
 
     def background(self) -> list[SensorShot]:
@@ -78,12 +78,8 @@ class ReplayedRig:
 
     def advance(self, t: float, phi1: float, phi2: float) -> list[SensorShot] | None:
         done = None
-        while self._pos < len(self._order):
-            k = self._order[self._pos]
-            rows = self.reader.frames[k]
-            if t + 1e-9 < max(r[1] for r in rows):
-                break
-            done = self.reader.frame(k)
+        while self._pos < len(self._order) and t + 1e-9 >= self._ends[self._pos]:
+            done = self.reader.frame(self._order[self._pos])
             self._pos += 1
         return done
 
@@ -96,14 +92,11 @@ class LidarPipeline:
         calib = {i: s.T_world_sensor for i, s in enumerate(sensors)}
         self.extractor = ArmExtractor(calib, bg, **(extractor_kw or {}))
         self.output: Output | None = None
-        self.frames = 0
 
     def step(self, t: float, phi1: float = math.nan, phi2: float = math.nan) -> Output | None:
         """Advance to time t; a new output when a frame completed (None otherwise)."""
         shots = self.source.advance(t, phi1, phi2)
         if shots is None:
             return None
-        est = self.extractor.process(shots, t_ref=float(np.mean([s.time for s in shots])))
-        self.output = Output(est, t)
-        self.frames += 1
+        self.output = Output(self.extractor.process(shots), t)   # refers to the frame's mean shot time
         return self.output

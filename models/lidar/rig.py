@@ -52,6 +52,11 @@ class SensorSpec:
         return np.linalg.inv(self.T_world_sensor)
 
 
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points (n x 3) mapped by the 4x4 homogeneous transform T."""
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     """T_world_sensor of a camera at `eye` looking at `target` (z forward, y down)."""
     eye, target, up = (np.asarray(v, float) for v in (eye, target, up))
@@ -107,9 +112,7 @@ class ArmGeometry:
 
 @dataclass
 class SceneOptions:
-    cobot_link: bool = True        # the link pushing on the upper arm, from the side
-    calibration_target: bool = False
-    arm: bool = True
+    calibration_target: bool = False   # the three-box target of the extrinsic calibration
 
 
 def _capsule(a, b, r, resolution=16) -> o3d.geometry.TriangleMesh:
@@ -161,15 +164,15 @@ def _rot_y(phi: float) -> np.ndarray:
 class ArmMeshes:
     """The moving parts, built once in a reference pose and moved per shot (tensor meshes)."""
 
-    def __init__(self, geo: ArmGeometry, opts: SceneOptions):
-        self.geo, self.opts = geo, opts
+    def __init__(self, geo: ArmGeometry):
+        self.geo = geo
         t = o3d.t.geometry.TriangleMesh.from_legacy
         self.upper = t(_capsule((0, 0, 0), (0, 0, -geo.l1), geo.r1))
         self.fore = t(_capsule((0, 0, 0), (0, 0, -geo.l2), geo.r2))
         self.payload = (t(o3d.geometry.TriangleMesh.create_sphere(radius=geo.r_payload, resolution=12))
                         if geo.r_payload > 0 else None)
         self.link = (t(_capsule((0, 0, 0), (0, geo.link_length, 0), geo.r_link, 12))
-                     if opts.cobot_link and geo.r_link > 0 else None)
+                     if geo.r_link > 0 else None)
 
     @staticmethod
     def _moved(mesh, R, p):
@@ -192,9 +195,8 @@ class ArmMeshes:
 def link_pad(phi1: float, g: ArmGeometry) -> np.ndarray:
     """Centre of the cobot link's pad at a_contact: it pushes the arm along +n1, so it rests
     on the -n1 side of the upper arm."""
-    e1 = np.array([math.sin(phi1), 0.0, -math.cos(phi1)])
-    n1 = np.array([math.cos(phi1), 0.0, math.sin(phi1)])
-    return g.a_contact * e1 - g.pad_offset * n1
+    (e1x, e1z), (n1x, n1z) = kin.direction(phi1), kin.normal(phi1)
+    return np.array([g.a_contact * e1x - g.pad_offset * n1x, 0.0, g.a_contact * e1z - g.pad_offset * n1z])
 
 
 class Rig:
@@ -210,14 +212,16 @@ class Rig:
         self.rng = np.random.default_rng(seed)
         self.dead = set(dead_sensors)
         self._static = [o3d.t.geometry.TriangleMesh.from_legacy(m) for m in static_meshes(self.opts)]
-        self._arm = ArmMeshes(self.geo, self.opts)
+        self._arm = ArmMeshes(self.geo)
         self._rays = [self._make_rays(s) for s in sensors]
-        # per sensor, fixed: ray origins and unit directions (the pinhole rays are not unit length)
+        # per sensor, fixed: unit ray directions in the world (incidence) and in the sensor
+        # frame (the returned points), and the length of the pinhole rays (not unit)
         self._unit = []
-        for r in self._rays:
-            a = r.numpy().reshape(-1, 6)
-            n = np.linalg.norm(a[:, 3:], axis=1)
-            self._unit.append((a[:, :3], a[:, 3:] / n[:, None], n))
+        for s, r in zip(sensors, self._rays):
+            d = r.numpy().reshape(-1, 6)[:, 3:]
+            n = np.linalg.norm(d, axis=1)
+            u = d / n[:, None]
+            self._unit.append((u, u @ s.T_sensor_world[:3, :3].T, n))
 
     @staticmethod
     def _make_rays(s: SensorSpec) -> o3d.core.Tensor:
@@ -232,12 +236,12 @@ class Rig:
         scene = o3d.t.geometry.RaycastingScene()
         for m in self._static:
             scene.add_triangles(m)
-        if phi1 is not None and self.opts.arm:
+        if phi1 is not None:
             for m in self._arm.at(phi1, phi2):
                 scene.add_triangles(m)
         hit = scene.cast_rays(self._rays[i])
         t = hit["t_hit"].numpy().ravel()
-        origin, unit, dn = self._unit[i]
+        unit, unit_sensor, dn = self._unit[i]
         s = self.sensors[i]
         idx = np.flatnonzero(np.isfinite(t))
         rng_m = t[idx] * dn[idx]
@@ -248,6 +252,4 @@ class Rig:
         p_drop = np.clip((np.degrees(np.arccos(np.minimum(cos_inc, 1.0))) - 60.0) / 20.0, 0.0, 1.0)
         keep = (rng_m >= s.range_m[0]) & (rng_m <= s.range_m[1]) & (self.rng.random(len(idx)) >= p_drop)
         noisy = rng_m[keep] + self.sigma * self.rng.standard_normal(int(keep.sum()))
-        world = origin[idx[keep]] + u[keep] * noisy[:, None]
-        T = s.T_sensor_world
-        return world @ T[:3, :3].T + T[:3, 3]
+        return unit_sensor[idx[keep]] * noisy[:, None]   # every ray starts at the sensor's origin
