@@ -27,6 +27,8 @@ PORTS = (
     parameter("M1_max", S.y_max, "N.m", "soft upper bound of the predicted shoulder torque"),
     parameter("soft_points", S.soft_points, "", "horizon points carrying the soft torque bounds"),
     parameter("blocking", BLOCKINGS.index(S.blocking), "", "move blocking: 0 uniform, 1 growing (short moves first)"),
+    parameter("memory_smoothing", S.memory_smoothing, "",
+              "half-width (samples) of the low-pass on last period's measurements and commands; 0 = raw"),
     input_port("M1_meas", 0.0, "N.m", "measured shoulder torque"),
     input_port("M1_ref", -3.0, "N.m", "shoulder torque reference (constant)"),
     output("F_cmd", "N", "support force command for the cobot, in [0, F_cap]"),
@@ -40,7 +42,8 @@ def settings_from(values, idx) -> MpcSettings:
     v, i = values, idx
     return MpcSettings(horizon=v[i.horizon], n_moves=v[i.n_moves], q_track=v[i.q_track], r_move=v[i.r_move],
                        F_cap=v[i.F_cap], rate_limit=v[i.rate_limit], y_min=v[i.M1_min], y_max=v[i.M1_max],
-                       soft_points=v[i.soft_points], blocking=blocking_name(v[i.blocking]))
+                       soft_points=v[i.soft_points], blocking=blocking_name(v[i.blocking]),
+                       memory_smoothing=v[i.memory_smoothing])
 
 
 def blocking_name(code: int) -> str:

@@ -45,6 +45,43 @@ class MpcStatus(IntEnum):
     INPUT_NOT_FINITE = 3  # ramping the last safe command to zero
 
 
+MAX_MEMORY_SMOOTHING = 16   # samples: the C controller's fixed kernel buffer
+
+
+def binomial_kernel(m: int) -> list[float]:
+    """Weights C(2m, i) / 4^m, i = 0..2m: a Gaussian-like low-pass with gain cos(pi f T)^(2m)."""
+    return [math.comb(2 * m, i) / 4.0 ** m for i in range(2 * m + 1)]
+
+
+class SmoothedHistory:
+    """A signal's last `keep` samples, raw and centred-smoothed (binomial, half-width m):
+    a sample's smoothed value is known once m newer samples are; until then it is raw."""
+
+    def __init__(self, keep: int, m: int):
+        self.keep, self.m, self.kernel = keep, m, binomial_kernel(m)
+        self.raw: list[float] = []
+        self.smooth: list[float] = []
+
+    def push(self, x: float) -> None:
+        self.raw.append(x)
+        self.smooth.append(x)
+        m = self.m
+        if m and len(self.raw) >= 2 * m + 1:
+            acc = 0.0
+            for w, v in zip(self.kernel, self.raw[-2 * m - 1:]):   # fixed order: the C controller sums alike
+                acc += w * v
+            self.smooth[-m - 1] = acc
+        del self.raw[:-self.keep]
+        del self.smooth[:-self.keep]
+
+    def __len__(self) -> int:
+        return len(self.raw)
+
+    def memory(self, recent: int) -> list[float]:
+        """Smoothed samples, except the newest `recent` ones raw."""
+        return self.smooth[:-recent] + self.raw[-recent:] if self.m else list(self.raw)
+
+
 @dataclass
 class MpcSettings:
     horizon: float = 0.5         # s, prediction horizon
@@ -59,6 +96,7 @@ class MpcSettings:
     w_slack_l1: float = 1e3
     soft_points: int = 3         # horizon points where the soft output bounds are imposed
     blocking: str = "growing"    # "growing" (short moves first, longer towards the end) or "uniform"
+    memory_smoothing: int = 4    # half-width m (samples) of the binomial low-pass on the periodic memory; 0 = raw
 
     def check(self, dt: float) -> None:
         n = round(self.horizon / dt)
@@ -73,6 +111,9 @@ class MpcSettings:
             raise ValueError(f"r_move must be >= 0, got {self.r_move}")
         if not self.y_min < self.y_max:
             raise ValueError(f"y_min {self.y_min} must be below y_max {self.y_max}")
+        if not 0 <= self.memory_smoothing <= MAX_MEMORY_SMOOTHING:
+            raise ValueError(f"memory_smoothing must lie in 0..{MAX_MEMORY_SMOOTHING} samples, "
+                             f"got {self.memory_smoothing}")
 
 
 def move_blocks(N: int, n_moves: int, kind: str) -> np.ndarray:
@@ -231,27 +272,42 @@ class SurrogateMPC:
 class WindowHistory:
     """Measured history at the controller's samples: the outputs y_0 .. y_k (block means
     of the fast samples since the previous controller sample) and the commands
-    u_0 .. u_k, u_k being the one decided at the previous sample and applied now."""
+    u_0 .. u_k, u_k being the one decided at the previous sample and applied now.
 
-    def __init__(self, model: WindowModel):
+    Periodic memory: a periodic window model predicts y_{k+j} from y_{k+j-P} plus the
+    response to u - u(one period earlier), i.e. the MPC is a repetitive controller.
+    With smoothing m > 0, the samples older than the model's recent window, outputs
+    and commands alike, are replaced by their centred binomial average over 2m+1
+    samples (all in the past): the repetitive controller's Q-filter. It keeps
+    last period's measurement noise from being predicted to repeat (and injected
+    back); filtering the commands too makes what is not corrected decay from
+    period to period instead of accumulating."""
+
+    def __init__(self, model: WindowModel, smoothing: int = 0):
         self.model = model
         self.need = model.window.first + 1
-        self.y: list[float] = []
-        self.u: list[float] = []
+        self.recent = self.recent_samples(model.window)
+        if smoothing > self.recent:
+            raise ValueError(f"memory_smoothing {smoothing} exceeds the model's recent window of {self.recent} samples")
+        self.y = SmoothedHistory(self.need, smoothing)
+        self.u = SmoothedHistory(self.need, smoothing)
+
+    @staticmethod
+    def recent_samples(window) -> int:
+        """Samples (lags 0 .. n-1, outputs and commands) that stay raw: the recent window."""
+        return max(window.q, window.p + 1)
 
     def push_output(self, y: float) -> None:
-        self.y.append(y)
-        del self.y[:-self.need]
+        self.y.push(y)
 
     def push_command(self, u: float) -> None:
-        self.u.append(u)
-        del self.u[:-self.need]
+        self.u.push(u)
 
     def state(self) -> np.ndarray | None:
         """x_k from y_0..y_k and u_0..u_{k-1} (None until the window is full)."""
         if len(self.y) < self.need or len(self.u) < self.need:
             return None
-        return self.model.state_at(np.array(self.y), np.array(self.u[:-1]))
+        return self.model.state_at(np.array(self.y.memory(self.recent)), np.array(self.u.memory(self.recent)[:-1]))
 
 
 class SampledMPC:
@@ -262,7 +318,7 @@ class SampledMPC:
 
     def __init__(self, model: WindowModel, settings: MpcSettings = MpcSettings(), t0: float = 0.0):
         self.mpc = SurrogateMPC(model, settings)
-        self.history = WindowHistory(model)
+        self.history = WindowHistory(model, settings.memory_smoothing)
         self.T = model.dt
         self._next = t0
         self._sum, self._count, self._bad = 0.0, 0, False

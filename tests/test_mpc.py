@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from conftest import ROOT, write_toml
-from models.mpc import MpcSettings, MpcStatus, SampledMPC, SurrogateMPC, best_constant_reference
+from models.mpc import (MpcSettings, MpcStatus, SampledMPC, SmoothedHistory, SurrogateMPC, best_constant_reference,
+                        binomial_kernel)
 from models.sysid import HAVOKc, IOData, load_model
 
 MODEL = ROOT / "build" / "models" / "mpc_model.npz"
@@ -75,6 +76,49 @@ def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, mod
         assert mpc.status == MpcStatus.OK
     ys = np.array(ys)
     assert np.max(np.abs(ys[500:600] + 2.0)) < 1e-6 and np.max(np.abs(ys[1100:] + 5.0)) < 1e-6
+
+
+def test_smoothed_history_keeps_ramps_and_cuts_noise():
+    """The periodic memory's low-pass (binomial, half-width m): unit DC gain, symmetric,
+    so a ramp passes unchanged (to rounding, 1e-12); white noise keeps sum(w^2) of its
+    variance (0.196 for m = 4; 10 % tolerance for 20000 samples); the newest m samples stay raw."""
+    m = 4
+    w = binomial_kernel(m)
+    assert sum(w) == 1.0 and w == w[::-1]
+    h = SmoothedHistory(keep=100, m=m)
+    for k in range(150):
+        h.push(0.5 * k - 3.0)
+    assert np.allclose(h.smooth, h.raw, rtol=0, atol=1e-12)
+    rng = np.random.default_rng(0)
+    h = SmoothedHistory(keep=20000, m=m)
+    noise = rng.normal(size=20000)
+    for x in noise:
+        h.push(float(x))
+    assert h.smooth[-m:] == h.raw[-m:]
+    ratio = np.var(h.smooth[m:-m]) / np.var(noise)
+    assert abs(ratio - sum(x * x for x in w)) < 0.1 * sum(x * x for x in w)
+
+
+def test_memory_smoothing_keeps_measurement_noise_from_being_injected(project_fmus):
+    """Plant = the default surrogate, at rest, measured with white noise: without the
+    low-pass the periodic memory predicts last period's noise to repeat and the MPC
+    pushes it into the true torque; with m = 4 the true torque varies clearly less
+    (< 0.9x; the std estimates over 1200 samples vary by ~2 %)."""
+    model = load_model(MODEL)
+    A, B, C = model._A, model.B[:, 0], model.C[0]
+    stds = {}
+    for m in (0, 4):
+        rng = np.random.default_rng(1)
+        ctrl = SampledMPC(model, MpcSettings(memory_smoothing=m))
+        x, u, ys = np.zeros(model.nx), 0.0, []
+        for k in range(2500):
+            y = float(C @ x) + model.y_offset[0]
+            ys.append(y)
+            u_next = ctrl.step(k * model.dt, y + 0.05 * rng.normal(), -5.0)
+            x = A @ x + B * (u - model.u_offset[0])
+            u = u_next
+        stds[m] = np.std(ys[1300:])
+    assert stds[4] < 0.9 * stds[0], stds
 
 
 def test_best_constant_reference():

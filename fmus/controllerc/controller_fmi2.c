@@ -48,9 +48,12 @@ typedef struct {
     double t_next, sum;
     int count, bad;
     double last_finite;
-    /* history, oldest first: y_0 .. y_k and u_0 .. u_k (u_k = command applied now) */
-    double *y_hist, *u_hist;
+    /* history, oldest first: y_0 .. y_k and u_0 .. u_k (u_k = command applied now), raw and
+       smoothed (models/mpc.py, SmoothedHistory: the periodic memory's low-pass) */
+    double *y_hist, *u_hist, *ys_hist, *us_hist;
     int n_y, n_u;
+    int smooth_m;
+    double kernel[2 * MAX_MEMORY_SMOOTHING + 1];
     /* MPC */
     double *x, *w_qp;
     double z[NZ], lam_x[NZ], lam_a[NA], z_out[NZ], lam_x_out[NZ], lam_a_out[NA];
@@ -100,12 +103,14 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
     mpc_step_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
     c->y_hist = (double *)zalloc(c, HISTORY, sizeof(double));
     c->u_hist = (double *)zalloc(c, HISTORY, sizeof(double));
+    c->ys_hist = (double *)zalloc(c, HISTORY, sizeof(double));
+    c->us_hist = (double *)zalloc(c, HISTORY, sizeof(double));
     c->x = (double *)zalloc(c, NX, sizeof(double));
     c->arg = (const casadi_real **)zalloc(c, (size_t)sz_arg, sizeof(casadi_real *));
     c->res = (casadi_real **)zalloc(c, (size_t)sz_res, sizeof(casadi_real *));
     c->iw = (casadi_int *)zalloc(c, (size_t)sz_iw, sizeof(casadi_int));
     c->w = (casadi_real *)zalloc(c, (size_t)sz_w, sizeof(casadi_real));
-    if (!c->y_hist || !c->u_hist || !c->x || !c->arg || !c->res || !c->iw || !c->w) {
+    if (!c->y_hist || !c->u_hist || !c->ys_hist || !c->us_hist || !c->x || !c->arg || !c->res || !c->iw || !c->w) {
         if (cb->logger) cb->logger(cb->componentEnvironment, name, fmi2Fatal, "logStatusFatal", "out of memory");
         return NULL;
     }
@@ -118,6 +123,7 @@ void fmi2FreeInstance(fmi2Component comp) {
     Instance *c = (Instance *)comp;
     if (!c) return;
     c->cb.freeMemory(c->y_hist); c->cb.freeMemory(c->u_hist); c->cb.freeMemory(c->x);
+    c->cb.freeMemory(c->ys_hist); c->cb.freeMemory(c->us_hist);
     c->cb.freeMemory((void *)c->arg); c->cb.freeMemory(c->res); c->cb.freeMemory(c->iw); c->cb.freeMemory(c->w);
     c->cb.freeMemory(c);
 }
@@ -157,12 +163,30 @@ static int check_configuration(Instance *c) {
         logf_(c, fmi2Error, msg);
         return 0;
     }
+    if (c->integer[VR_memory_smoothing] < 0 || c->integer[VR_memory_smoothing] > MAX_MEMORY_SMOOTHING ||
+        c->integer[VR_memory_smoothing] > RECENT) {
+        snprintf(msg, sizeof msg, "ControllerC: memory_smoothing must lie in 0..%d samples",
+                 MAX_MEMORY_SMOOTHING < RECENT ? MAX_MEMORY_SMOOTHING : RECENT);
+        logf_(c, fmi2Error, msg);
+        return 0;
+    }
     if (!(c->real[VR_F_cap] > 0) || !(c->real[VR_rate_limit] > 0) || !(c->real[VR_q_track] > 0) ||
         !(c->real[VR_r_move] >= 0) || !(c->real[VR_M1_min] < c->real[VR_M1_max])) {
         logf_(c, fmi2Error, "ControllerC: F_cap, rate_limit, q_track must be > 0, r_move >= 0, M1_min < M1_max");
         return 0;
     }
     return 1;
+}
+
+/* binomial weights C(2m, i) / 4^m (exact in double for m <= 16), as models/mpc.py binomial_kernel */
+static void set_kernel(Instance *c, int m) {
+    int i;
+    double b = 1.0, scale = ldexp(1.0, -2 * m);
+    c->smooth_m = m;
+    for (i = 0; i <= 2 * m; i++) {
+        c->kernel[i] = b * scale;
+        b = b * (double)(2 * m - i) / (double)(i + 1);
+    }
 }
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
@@ -176,6 +200,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
     c->weights[5] = c->real[VR_M1_max];
     c->weights[6] = W_SLACK;
     c->weights[7] = W_SLACK_L1;
+    set_kernel(c, c->integer[VR_memory_smoothing]);
     c->mode = MODE_STEP;
     return fmi2OK;
 }
@@ -274,26 +299,42 @@ fmi2Status fmi2SetString(fmi2Component comp, const fmi2ValueReference vr[], size
 }
 
 /* -- the controller ------------------------------------------------------------------ */
-static void push(double *hist, int *n, double v) {
-    if (*n < HISTORY) { hist[(*n)++] = v; return; }
-    memmove(hist, hist + 1, (HISTORY - 1) * sizeof(double));
-    hist[HISTORY - 1] = v;
+/* Append v to the raw and smoothed histories; the sample m places back gets its centred average. */
+static void push(const Instance *c, double *raw, double *smooth, int *n, double v) {
+    int i, m = c->smooth_m;
+    double acc = 0.0;
+    if (*n < HISTORY) {
+        (*n)++;
+    } else {
+        memmove(raw, raw + 1, (HISTORY - 1) * sizeof(double));
+        memmove(smooth, smooth + 1, (HISTORY - 1) * sizeof(double));
+    }
+    raw[*n - 1] = v;
+    smooth[*n - 1] = v;
+    if (m > 0 && *n >= 2 * m + 1) {
+        for (i = 0; i <= 2 * m; i++) acc += c->kernel[i] * raw[*n - 1 - 2 * m + i];
+        smooth[*n - 1 - m] = acc;
+    }
+}
+
+/* the sample `lag` places before the newest: raw within the recent window, smoothed before it */
+static double at_lag(const double *raw, const double *smooth, int n, int lag) {
+    return (lag < RECENT ? raw : smooth)[n - 1 - lag];
 }
 
 /* Window state x_k (models/sysid/model.py, Window.states) from y_0..y_k and u_0..u_{k-1}. */
 static void window_state(Instance *c) {
-    const double *y = c->y_hist + c->n_y - 1;       /* y[-j] = y_{k-j} */
-    const double *u = c->u_hist + c->n_u - 2;       /* u[-j] = u_{k-1-j}, u_hist ends with u_k */
-    int j, i = 0;
+    const double *y = c->y_hist, *ys = c->ys_hist, *u = c->u_hist, *us = c->us_hist;
+    int j, i = 0, ny = c->n_y, nu = c->n_u;      /* u lag 0 is u_k, the command applied now */
     if (PERIOD == 0) {
-        for (j = 0; j < WIN_Q; j++) c->x[i++] = y[-j] - Y_OFFSET;
-        for (j = 0; j < WIN_P; j++) c->x[i++] = u[-j] - U_OFFSET;
+        for (j = 0; j < WIN_Q; j++) c->x[i++] = at_lag(y, ys, ny, j) - Y_OFFSET;
+        for (j = 1; j <= WIN_P; j++) c->x[i++] = at_lag(u, us, nu, j) - U_OFFSET;
         return;
     }
-    for (j = 0; j < WIN_Q; j++) c->x[i++] = y[-j] - y[-j - PERIOD];
-    for (j = 0; j < WIN_P; j++) c->x[i++] = u[-j] - u[-j - PERIOD];
-    for (j = 0; j < PERIOD; j++) c->x[i++] = y[-j] - Y_OFFSET;
-    for (j = 0; j < PERIOD; j++) c->x[i++] = u[-j] - U_OFFSET;
+    for (j = 0; j < WIN_Q; j++) c->x[i++] = at_lag(y, ys, ny, j) - at_lag(y, ys, ny, j + PERIOD);
+    for (j = 1; j <= WIN_P; j++) c->x[i++] = at_lag(u, us, nu, j) - at_lag(u, us, nu, j + PERIOD);
+    for (j = 0; j < PERIOD; j++) c->x[i++] = at_lag(y, ys, ny, j) - Y_OFFSET;
+    for (j = 1; j <= PERIOD; j++) c->x[i++] = at_lag(u, us, nu, j) - U_OFFSET;
 }
 
 static double ramp_down(Instance *c, int status) {
@@ -346,9 +387,9 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean no
     mean = c->count ? c->sum / c->count : c->last_finite;
     c->sum = 0.0; c->count = 0; c->bad = 0;
     c->last_finite = mean;
-    push(c->y_hist, &c->n_y, mean);
+    push(c, c->y_hist, c->ys_hist, &c->n_y, mean);
     u = bad ? ramp_down(c, STATUS_INPUT_NOT_FINITE) : mpc_decide(c, r);
-    push(c->u_hist, &c->n_u, u);
+    push(c, c->u_hist, c->us_hist, &c->n_u, u);
     c->real[VR_F_cmd] = u;
     c->integer[VR_status] = c->status;
     return fmi2OK;
