@@ -8,6 +8,8 @@
    the full co-simulation (start: F = clip((M1_unsupported - r)/a, 0, F_cap),
    led by the cobot's delay + lag; then F += (M1 - r)/a per iteration, 12
    iterations, played back through the cobot in follow mode).
+   The MPC also runs without sensor noise (the oracle uses no sensor), and the
+   std per task cycle shows how the repetitive MPC converges from its start.
 2. The MPC with +0.5 kg payload, muscles 20 % weaker than the task controller
    assumes, and 4x the sensor noise: stable, within limits, the same figures.
 3. Solve time per controller step, median and 99th percentile: the Python
@@ -16,7 +18,7 @@
 
 Writes results/mpc_report/{summary.json, report.md, comparison.png}.
 
-    python bench/bench_mpc.py [--out results/mpc_report]
+    python bench/bench_mpc.py [--out results/mpc_report] [--timing-only]
 """
 from __future__ import annotations
 
@@ -66,6 +68,13 @@ def scenario(out: Path, name: str, extra_components: str = "", connections: str 
 def m1_std(result) -> float:
     r = result[result["time"] >= T_FROM - 1e-12]
     return float(np.std(r["Task.M1"][whole_cycles(r, "Task.phase")]))
+
+
+def m1_std_per_cycle(result, period: float = 6.0) -> list[float]:
+    """M1 std over each task cycle of the window: shows how the repetitive MPC converges."""
+    t = result["time"]
+    return [float(np.std(result["Task.M1"][(t >= c0 - 1e-9) & (t < c0 + period - 1e-9)]))
+            for c0 in np.arange(T_FROM, T_STOP - period + 1e-9, period)]
 
 
 def run(path: Path):
@@ -178,13 +187,38 @@ def plot(path: Path, runs: dict) -> None:
     plt.close(fig)
 
 
+def timing(mpc_result) -> dict:
+    model = load_model(MODEL)
+    t_py = python_solve_times()
+    wall_c, internal_c = c_step_times(mpc_result)
+    return {"horizon_s": 0.5, "horizon_steps": 50, "n_moves": 10, "model_states": model.nx,
+            "model_rank": model.meta.get("rank"), "model_period_samples": model.meta.get("period_samples"),
+            "python_SurrogateMPC_step": stats(t_py), "ControllerC_fmi2DoStep": stats(wall_c),
+            "ControllerC_internal_solve_time": stats(internal_c)}
+
+
+def timing_line(timing: dict) -> str:
+    py, c, ci = (timing[k] for k in ("python_SurrogateMPC_step", "ControllerC_fmi2DoStep",
+                                     "ControllerC_internal_solve_time"))
+    return (f"solve time per step (horizon 0.5 s = 50 steps, 10 moves, {timing['model_states']}-state surrogate): "
+            f"Python median {py['median_us']:.0f} us, p99 {py['p99_us']:.0f} us; ControllerC fmi2DoStep median "
+            f"{c['median_us']:.1f} us, p99 {c['p99_us']:.1f} us (internal solve median {ci['median_us']:.1f} us, "
+            f"p99 {ci['p99_us']:.1f} us)")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "mpc_report")
+    ap.add_argument("--timing-only", action="store_true", help="only the solve times (one MPC run, ~1 min)")
     args = ap.parse_args(argv)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cpus, Python {platform.python_version()}")
+    if args.timing_only:
+        _, mpc = run(mpc_scenario(out, "mpc_timing", fmu="Controller",
+                                  parameters='"Task.M1_noise_std" = 0.05\n"Task.seed" = 21\n'))
+        print(timing_line(timing(mpc)))
+        exit_process(0)
     runs, figures = {}, {}
     _, unsup = run(scenario(out, "unsupported", parameters='"Cobot.mode" = 0\n'))
     runs["unsupported"] = (unsup, m1_std(unsup))
@@ -192,16 +226,22 @@ def main(argv=None) -> int:
     runs["profile playback"] = (free, m1_std(free))
     s_mpc, mpc = run(mpc_scenario(out, "mpc", fmu="Controller", parameters='"Task.M1_noise_std" = 0.05\n"Task.seed" = 21\n'))
     runs["MPC"] = (mpc, m1_std(mpc))
+    # the oracle sees no sensor: the MPC without sensor noise separates noise from model error
+    _, mpc_clean = run(mpc_scenario(out, "mpc_no_noise", fmu="Controller", parameters='"Task.M1_noise_std" = 0.0\n'))
+    runs["MPC, no sensor noise"] = (mpc_clean, m1_std(mpc_clean))
     orc, history = oracle(out, unsup)
     runs["oracle"] = (orc, m1_std(orc))
     for name, (res, std) in runs.items():
         figures[name] = {"M1_std_Nm": std, "F_sup_max_N": float(res["Cobot.F_sup"].max()),
                          "F_sup_min_N": float(res["Cobot.F_sup"].min())}
     figures["oracle"]["ilc_iterations_M1_std_Nm"] = history
+    for name in ("MPC", "MPC, no sensor noise", "oracle"):
+        figures[name]["M1_std_per_cycle_Nm"] = m1_std_per_cycle(runs[name][0])
     u, m, o = (figures[k]["M1_std_Nm"] for k in ("unsupported", "MPC", "oracle"))
     figures["MPC"]["reduction_vs_unsupported_percent"] = 100 * (1 - m / u)
     figures["oracle"]["reduction_vs_unsupported_percent"] = 100 * (1 - o / u)
     figures["MPC"]["ratio_to_oracle"] = m / o
+    figures["MPC, no sensor noise"]["ratio_to_oracle"] = figures["MPC, no sensor noise"]["M1_std_Nm"] / o
     plot(out / "comparison.png", runs)
 
     robust = {}
@@ -220,34 +260,26 @@ def main(argv=None) -> int:
                                           zip(*np.unique(r["Controller.status"], return_counts=True))},
                         "M1_max_abs_Nm": float(np.max(np.abs(r["Task.M1"][r["time"] >= T_FROM])))}
 
-    model = load_model(MODEL)
-    t_py = python_solve_times()
-    wall_c, internal_c = c_step_times(mpc)
-    timing = {"horizon_s": 0.5, "horizon_steps": 50, "n_moves": 10, "model_states": model.nx,
-              "model_rank": model.meta.get("rank"), "model_period_samples": model.meta.get("period_samples"),
-              "python_SurrogateMPC_step": stats(t_py), "ControllerC_fmi2DoStep": stats(wall_c),
-              "ControllerC_internal_solve_time": stats(internal_c)}
+    times = timing(mpc)
     summary = {"window_s": [T_FROM, T_STOP], "reference_Nm": REF, "figures": figures, "robustness": robust,
-               "timing": timing, "oracle": "iterative learning control on the full co-simulation, 12 iterations, "
+               "timing": times, "oracle": "iterative learning control on the full co-simulation, 12 iterations, "
                                            "force played back through the cobot (follow mode)",
                "machine": platform.node()}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     lines = ["| run | M1 std (N·m) | reduction vs unsupported |", "|---|---|---|"]
-    for name in ("unsupported", "profile playback", "MPC", "oracle"):
+    for name in ("unsupported", "profile playback", "MPC", "MPC, no sensor noise", "oracle"):
         std = figures[name]["M1_std_Nm"]
         lines.append(f"| {name} | {std:.3f} | {100 * (1 - std / u):.1f} % |")
+    lines += ["", "M1 std per task cycle from 12 s (N·m):"]
+    for name in ("MPC", "MPC, no sensor noise", "oracle"):
+        lines.append(f"- {name}: " + ", ".join(f"{x:.3f}" for x in figures[name]["M1_std_per_cycle_Nm"]))
     lines += ["", "| MPC variant | M1 std unsupported | M1 std MPC | reduction | F_cmd range (N) | status counts |",
               "|---|---|---|---|---|---|"]
     for name, r in robust.items():
         lines.append(f"| {name} | {r['M1_std_unsupported_Nm']:.3f} | {r['M1_std_mpc_Nm']:.3f} | "
                      f"{r['reduction_percent']:.1f} % | {r['F_cmd_min_N']:.1f} .. {r['F_cmd_max_N']:.1f} | "
                      f"{r['status_counts']} |")
-    lines += ["", f"solve time per step (horizon 0.5 s = 50 steps, 10 moves, {model.nx}-state surrogate): "
-              f"Python median {timing['python_SurrogateMPC_step']['median_us']:.0f} us, p99 "
-              f"{timing['python_SurrogateMPC_step']['p99_us']:.0f} us; ControllerC fmi2DoStep median "
-              f"{timing['ControllerC_fmi2DoStep']['median_us']:.1f} us, p99 {timing['ControllerC_fmi2DoStep']['p99_us']:.1f} us "
-              f"(internal solve median {timing['ControllerC_internal_solve_time']['median_us']:.1f} us, p99 "
-              f"{timing['ControllerC_internal_solve_time']['p99_us']:.1f} us)",
+    lines += ["", timing_line(times),
               f"MPC / oracle residual: {m / o:.2f}; oracle ILC iterations: " + ", ".join(f"{h:.3f}" for h in history)]
     (out / "report.md").write_text("# HAVOK-MPC report\n\n" + "\n".join(lines) + "\n")
     print("\n".join(lines))
