@@ -150,7 +150,7 @@ class ExudynArm:
             self._reconcile_start_acceleration(M1, M2, F_sup_x, F_sup_z)
         n_sub = max(1, math.ceil(dt / self.h_max - 1e-9))
         h = dt / n_sub
-        it = self.solver.it
+        mbs, solver, settings, it = self.mbs, self.solver, self.settings, self.solver.it
         t_end = self.t + dt
         f2 = M2 / p.l2
         f1 = (M1 - M2) / p.l1
@@ -162,14 +162,14 @@ class ExudynArm:
             a1 = self._phi[0] + 0.5 * h * self._rates[0]
             a2 = self._phi[1] + 0.5 * h * self._rates[1]
             c1, s1, c2, s2 = math.cos(a1), math.sin(a1), math.cos(a2), math.sin(a2)
-            self.mbs.SetLoadParameter(self._load1, "loadVector",
-                                      [f1 * c1 - f2 * c2 + ka * F_sup_x, f1 * s1 - f2 * s2 + ka * F_sup_z, 0.0])
-            self.mbs.SetLoadParameter(self._load2, "loadVector", [f2 * c2, f2 * s2, 0.0])
+            mbs.SetLoadParameter(self._load1, "loadVector",
+                                 [f1 * c1 - f2 * c2 + ka * F_sup_x, f1 * s1 - f2 * s2 + ka * F_sup_z, 0.0])
+            mbs.SetLoadParameter(self._load2, "loadVector", [f2 * c2, f2 * s2, 0.0])
             it.currentStepSize = h
             it.endTime = t_end if k == n_sub - 1 else self.t + (k + 1) * h
-            if not self.solver.SolveSteps(self.mbs, self.settings):
+            if not solver.SolveSteps(mbs, settings):
                 raise RuntimeError(f"Exudyn solver failed between t={self.t + k * h:.6f} s and "
-                                   f"{self.t + (k + 1) * h:.6f} s: {self.solver.GetErrorString()}")
+                                   f"{self.t + (k + 1) * h:.6f} s: {solver.GetErrorString()}")
         self.t = t_end
         self._inputs = (M1, M2, F_sup_x, F_sup_z)
         self.outputs = self._compute_outputs()
@@ -189,12 +189,10 @@ class ExudynArm:
         det = m11 * m22 - m12 * m12
         dd1 = (m22 * dQ1 - m12 * dQ2) / det
         dd2 = (m11 * dQ2 - m12 * dQ1) / det
-        a = self._sd.GetODE2Coordinates_tt()
-        a[0] += p.l1 * dd1 * c1
-        a[1] += p.l1 * dd1 * s1
-        a[2] += p.l1 * dd1 * c1 + p.l2 * dd2 * c2
-        a[3] += p.l1 * dd1 * s1 + p.l2 * dd2 * s2
-        self._sd.SetODE2Coordinates_tt(a)
+        a = self._acc   # what Exudyn holds: read at the end of the last step (no numpy round trip)
+        self._sd.SetODE2Coordinates_tt([a[0] + p.l1 * dd1 * c1, a[1] + p.l1 * dd1 * s1,
+                                        a[2] + p.l1 * dd1 * c1 + p.l2 * dd2 * c2,
+                                        a[3] + p.l1 * dd1 * s1 + p.l2 * dd2 * s2])
 
     def _read_state(self):
         """Positions (xe, ze, xh, zh) and velocities from Exudyn; updates the continuous angles and rates."""
@@ -213,7 +211,7 @@ class ExudynArm:
         p = self.p
         (xe, ze, xh, zh), v = self._read_state()
         (phi1, phi2), (w1, w2) = self._phi, self._rates
-        acc = self._sd.GetODE2Coordinates_tt().tolist()
+        acc = self._acc = self._sd.GetODE2Coordinates_tt().tolist()
         xc, zc, vxc, vzc = kin.point_on_upper_arm(phi1, w1, p.a_contact)
         # Bearing force on the arm from Newton's law for the whole arm: the torques
         # are internal or pure couples, so only gravity and support are external.
