@@ -37,6 +37,13 @@ static double wall_seconds(void) { return 0.0; }
 enum { STATUS_OK = 0, STATUS_WARMING_UP = 1, STATUS_SOLVER_FAILED = 2, STATUS_INPUT_NOT_FINITE = 3 };
 enum { MODE_INSTANTIATED, MODE_INIT, MODE_STEP, MODE_TERMINATED, MODE_ERROR };
 
+/* A signal's last HISTORY samples in a ring, raw and smoothed (models/mpc.py, SmoothedHistory:
+   the periodic memory's low-pass). A ring, not a shifted array: no memmove per sample. */
+typedef struct {
+    double *raw, *smooth;
+    int n, head;          /* samples held (<= HISTORY), index of the newest */
+} History;
+
 typedef struct {
     fmi2CallbackFunctions cb;
     char name[128];
@@ -48,10 +55,8 @@ typedef struct {
     double t_next, sum;
     int count, bad;
     double last_finite;
-    /* history, oldest first: y_0 .. y_k and u_0 .. u_k (u_k = command applied now), raw and
-       smoothed (models/mpc.py, SmoothedHistory: the periodic memory's low-pass) */
-    double *y_hist, *u_hist, *ys_hist, *us_hist;
-    int n_y, n_u;
+    /* history: y_0 .. y_k and u_0 .. u_k (u_k = command applied now) */
+    History y, u;
     int smooth_m;
     double kernel[2 * MAX_MEMORY_SMOOTHING + 1];
     /* MPC */
@@ -101,16 +106,16 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
     c->cb = *cb;
     strncpy(c->name, name ? name : "ControllerC", sizeof c->name - 1);
     mpc_step_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-    c->y_hist = (double *)zalloc(c, HISTORY, sizeof(double));
-    c->u_hist = (double *)zalloc(c, HISTORY, sizeof(double));
-    c->ys_hist = (double *)zalloc(c, HISTORY, sizeof(double));
-    c->us_hist = (double *)zalloc(c, HISTORY, sizeof(double));
+    c->y.raw = (double *)zalloc(c, HISTORY, sizeof(double));
+    c->y.smooth = (double *)zalloc(c, HISTORY, sizeof(double));
+    c->u.raw = (double *)zalloc(c, HISTORY, sizeof(double));
+    c->u.smooth = (double *)zalloc(c, HISTORY, sizeof(double));
     c->x = (double *)zalloc(c, NX, sizeof(double));
     c->arg = (const casadi_real **)zalloc(c, (size_t)sz_arg, sizeof(casadi_real *));
     c->res = (casadi_real **)zalloc(c, (size_t)sz_res, sizeof(casadi_real *));
     c->iw = (casadi_int *)zalloc(c, (size_t)sz_iw, sizeof(casadi_int));
     c->w = (casadi_real *)zalloc(c, (size_t)sz_w, sizeof(casadi_real));
-    if (!c->y_hist || !c->u_hist || !c->ys_hist || !c->us_hist || !c->x || !c->arg || !c->res || !c->iw || !c->w) {
+    if (!c->y.raw || !c->y.smooth || !c->u.raw || !c->u.smooth || !c->x || !c->arg || !c->res || !c->iw || !c->w) {
         if (cb->logger) cb->logger(cb->componentEnvironment, name, fmi2Fatal, "logStatusFatal", "out of memory");
         return NULL;
     }
@@ -122,8 +127,8 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
 void fmi2FreeInstance(fmi2Component comp) {
     Instance *c = (Instance *)comp;
     if (!c) return;
-    c->cb.freeMemory(c->y_hist); c->cb.freeMemory(c->u_hist); c->cb.freeMemory(c->x);
-    c->cb.freeMemory(c->ys_hist); c->cb.freeMemory(c->us_hist);
+    c->cb.freeMemory(c->y.raw); c->cb.freeMemory(c->y.smooth); c->cb.freeMemory(c->x);
+    c->cb.freeMemory(c->u.raw); c->cb.freeMemory(c->u.smooth);
     c->cb.freeMemory((void *)c->arg); c->cb.freeMemory(c->res); c->cb.freeMemory(c->iw); c->cb.freeMemory(c->w);
     c->cb.freeMemory(c);
 }
@@ -131,7 +136,7 @@ void fmi2FreeInstance(fmi2Component comp) {
 static void reset_state(Instance *c, double t0) {
     c->t_next = t0;
     c->sum = 0.0; c->count = 0; c->bad = 0; c->last_finite = 0.0;
-    c->n_y = 0; c->n_u = 0;
+    c->y.n = 0; c->y.head = HISTORY - 1; c->u.n = 0; c->u.head = HISTORY - 1;
     c->u_last = 0.0;
     memset(c->z, 0, sizeof c->z); memset(c->lam_x, 0, sizeof c->lam_x); memset(c->lam_a, 0, sizeof c->lam_a);
     c->status = STATUS_WARMING_UP;
@@ -299,42 +304,44 @@ fmi2Status fmi2SetString(fmi2Component comp, const fmi2ValueReference vr[], size
 }
 
 /* -- the controller ------------------------------------------------------------------ */
-/* Append v to the raw and smoothed histories; the sample m places back gets its centred average. */
-static void push(const Instance *c, double *raw, double *smooth, int *n, double v) {
+/* index of the sample `lag` places before the newest */
+static int ring(const History *h, int lag) {
+    int i = h->head - lag;
+    return i < 0 ? i + HISTORY : i;
+}
+
+/* Append v; the sample m places back gets its centred average over 2m+1 samples. */
+static void push(const Instance *c, History *h, double v) {
     int i, m = c->smooth_m;
     double acc = 0.0;
-    if (*n < HISTORY) {
-        (*n)++;
-    } else {
-        memmove(raw, raw + 1, (HISTORY - 1) * sizeof(double));
-        memmove(smooth, smooth + 1, (HISTORY - 1) * sizeof(double));
-    }
-    raw[*n - 1] = v;
-    smooth[*n - 1] = v;
-    if (m > 0 && *n >= 2 * m + 1) {
-        for (i = 0; i <= 2 * m; i++) acc += c->kernel[i] * raw[*n - 1 - 2 * m + i];
-        smooth[*n - 1 - m] = acc;
+    h->head = h->head + 1 == HISTORY ? 0 : h->head + 1;
+    if (h->n < HISTORY) h->n++;
+    h->raw[h->head] = v;
+    h->smooth[h->head] = v;
+    if (m > 0 && h->n >= 2 * m + 1) {
+        for (i = 0; i <= 2 * m; i++) acc += c->kernel[i] * h->raw[ring(h, 2 * m - i)];   /* oldest first */
+        h->smooth[ring(h, m)] = acc;
     }
 }
 
 /* the sample `lag` places before the newest: raw within the recent window, smoothed before it */
-static double at_lag(const double *raw, const double *smooth, int n, int lag) {
-    return (lag < RECENT ? raw : smooth)[n - 1 - lag];
+static double at_lag(const History *h, int lag) {
+    return (lag < RECENT ? h->raw : h->smooth)[ring(h, lag)];
 }
 
 /* Window state x_k (models/sysid/model.py, Window.states) from y_0..y_k and u_0..u_{k-1}. */
 static void window_state(Instance *c) {
-    const double *y = c->y_hist, *ys = c->ys_hist, *u = c->u_hist, *us = c->us_hist;
-    int j, i = 0, ny = c->n_y, nu = c->n_u;      /* u lag 0 is u_k, the command applied now */
+    const History *y = &c->y, *u = &c->u;      /* u lag 0 is u_k, the command applied now */
+    int j, i = 0;
     if (PERIOD == 0) {
-        for (j = 0; j < WIN_Q; j++) c->x[i++] = at_lag(y, ys, ny, j) - Y_OFFSET;
-        for (j = 1; j <= WIN_P; j++) c->x[i++] = at_lag(u, us, nu, j) - U_OFFSET;
+        for (j = 0; j < WIN_Q; j++) c->x[i++] = at_lag(y, j) - Y_OFFSET;
+        for (j = 1; j <= WIN_P; j++) c->x[i++] = at_lag(u, j) - U_OFFSET;
         return;
     }
-    for (j = 0; j < WIN_Q; j++) c->x[i++] = at_lag(y, ys, ny, j) - at_lag(y, ys, ny, j + PERIOD);
-    for (j = 1; j <= WIN_P; j++) c->x[i++] = at_lag(u, us, nu, j) - at_lag(u, us, nu, j + PERIOD);
-    for (j = 0; j < PERIOD; j++) c->x[i++] = at_lag(y, ys, ny, j) - Y_OFFSET;
-    for (j = 1; j <= PERIOD; j++) c->x[i++] = at_lag(u, us, nu, j) - U_OFFSET;
+    for (j = 0; j < WIN_Q; j++) c->x[i++] = at_lag(y, j) - at_lag(y, j + PERIOD);
+    for (j = 1; j <= WIN_P; j++) c->x[i++] = at_lag(u, j) - at_lag(u, j + PERIOD);
+    for (j = 0; j < PERIOD; j++) c->x[i++] = at_lag(y, j) - Y_OFFSET;
+    for (j = 1; j <= PERIOD; j++) c->x[i++] = at_lag(u, j) - U_OFFSET;
 }
 
 static double ramp_down(Instance *c, int status) {
@@ -349,7 +356,7 @@ static double ramp_down(Instance *c, int status) {
 static double mpc_decide(Instance *c, double r) {
     double du, u, t0;
     int i, flag, finite = 1;
-    if (c->n_y < HISTORY || c->n_u < HISTORY)       /* warming up: the window is not full yet */
+    if (c->y.n < HISTORY || c->u.n < HISTORY)       /* warming up: the window is not full yet */
         return ramp_down(c, STATUS_WARMING_UP);
     window_state(c);
     c->arg[0] = c->x; c->arg[1] = &r; c->arg[2] = &c->u_last; c->arg[3] = c->weights;
@@ -387,9 +394,9 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean no
     mean = c->count ? c->sum / c->count : c->last_finite;
     c->sum = 0.0; c->count = 0; c->bad = 0;
     c->last_finite = mean;
-    push(c, c->y_hist, c->ys_hist, &c->n_y, mean);
+    push(c, &c->y, mean);
     u = bad ? ramp_down(c, STATUS_INPUT_NOT_FINITE) : mpc_decide(c, r);
-    push(c, c->u_hist, c->us_hist, &c->n_u, u);
+    push(c, &c->u, u);
     c->real[VR_F_cmd] = u;
     c->integer[VR_status] = c->status;
     return fmi2OK;
