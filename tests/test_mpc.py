@@ -209,3 +209,25 @@ def test_controller_c_allocates_only_at_instantiation(project_fmus):
     fmu.freeInstance()
     assert after_instantiate > 0 and calls["alloc"] == after_instantiate
     assert status == 0 and 0.0 <= F <= 150.0
+
+
+@pytest.mark.parametrize("m", [-1, 17])
+def test_memory_smoothing_out_of_range_is_refused(project_fmus, m):
+    """Both controllers refuse a filter half-width outside 0..16 at initialisation
+    (the Python one names the parameter; ControllerC's kernel buffer is fixed)."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import FMU2Slave
+    with pytest.raises(ValueError, match="memory_smoothing"):
+        SampledMPC(load_model(MODEL), MpcSettings(memory_smoothing=m))
+    fmu_path = str(project_fmus / "ControllerC.fmu")
+    md = read_model_description(fmu_path)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu_path), modelIdentifier="ControllerC", instanceName="c")
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setInteger([vr["memory_smoothing"]], [m])
+    with pytest.raises(FMICallException):
+        fmu.exitInitializationMode()
+    fmu.freeInstance()
