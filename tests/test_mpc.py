@@ -215,19 +215,14 @@ def test_controller_c_allocates_only_at_instantiation(project_fmus):
 def test_memory_smoothing_out_of_range_is_refused(project_fmus, m):
     """Both controllers refuse a filter half-width outside 0..16 at initialisation
     (the Python one names the parameter; ControllerC's kernel buffer is fixed)."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi1 import FMICallException
-    from fmpy.fmi2 import FMU2Slave
+    from cosim.components import Component, FMUError
     with pytest.raises(ValueError, match="memory_smoothing"):
         SampledMPC(load_model(MODEL), MpcSettings(memory_smoothing=m))
-    fmu_path = str(project_fmus / "ControllerC.fmu")
-    md = read_model_description(fmu_path)
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu_path), modelIdentifier="ControllerC", instanceName="c")
-    fmu.instantiate()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.setInteger([vr["memory_smoothing"]], [m])
-    with pytest.raises(FMICallException):
-        fmu.exitInitializationMode()
-    fmu.freeInstance()
+    c = Component("c", project_fmus / "ControllerC.fmu")
+    c.instantiate()
+    c.setup_experiment(0.0, 1.0)
+    c.enter_initialization()
+    c.set_value("memory_smoothing", m)
+    with pytest.raises(FMUError):
+        c.exit_initialization()
+    c.terminate_and_free()
