@@ -8,6 +8,9 @@ divides n steps from t_n to t_n + k h; its inputs are held over the step.
   that already stepped this tick (put sensors and controllers before the plant).
 * Jacobi: all due components take their inputs from the outputs at t_n, then
   all step.
+Connected inputs are set (fmi2Set*) only when they may have changed, i.e. after
+a component that feeds them has stepped: FMI inputs keep their value until set
+again. A 1 ms arm fed by 2 ms controllers is set every other tick.
 Initialisation: the components leave initialisation mode one by one in
 `init_order` (default: the reverse of the step order), each after its
 inputs were set from the outputs known so far, so the plant's initial state
@@ -119,6 +122,8 @@ class Master:
         every = sc.record_every
         event_ticks = set(events.ticks)
         comps = self.components
+        # stale[i]: component i's inputs may differ from what it was last given
+        stale = [True] * len(comps)
 
         outcome = RunOutcome(False, sc.start, 0.0, self._setup_time, warnings=list(self.warnings))
         t_wall = wallclock.perf_counter()
@@ -127,22 +132,32 @@ class Master:
             for n in range(n_steps):
                 t = sc.start + n * h
                 if n in event_ticks:
-                    events.apply(n, t, comps)
+                    events.apply(n, t, comps)   # events set unconnected inputs only (connections.check_fit)
                 due = schedule[n % period]
                 if jacobi:
-                    for c, copies, dt in due:
-                        _copy(copies)
-                    for c, copies, dt in due:
-                        c.push_inputs(t)
+                    pushing = [stale[i] for _, _, _, i, _ in due]
+                    for (c, copies, dt, i, fed), push in zip(due, pushing):
+                        if push:
+                            _copy(copies)
+                    for (c, copies, dt, i, fed), push in zip(due, pushing):
+                        if push:
+                            c.push_inputs(t)
+                            stale[i] = False
                         c.do_step(t, dt)
-                    for c, copies, dt in due:
+                    for c, copies, dt, i, fed in due:
                         c.pull_outputs(t + dt)
+                        for j in fed:
+                            stale[j] = True
                 else:
-                    for c, copies, dt in due:
-                        _copy(copies)
-                        c.push_inputs(t)
+                    for c, copies, dt, i, fed in due:
+                        if stale[i]:
+                            _copy(copies)
+                            c.push_inputs(t)
+                            stale[i] = False
                         c.do_step(t, dt)
                         c.pull_outputs(t + dt)
+                        for j in fed:
+                            stale[j] = True
                 if (n + 1) % every == 0:
                     recorder.sample()
                 if progress is not None and n % 1000 == 999:
@@ -162,13 +177,17 @@ class Master:
         return outcome, recorder
 
     def _schedule(self) -> list[tuple]:
-        """Due components for each tick modulo the least common multiple of the step multiples."""
+        """Due components for each tick modulo the least common multiple of the step multiples:
+        (component, copies, step, index, indices of the components its outputs feed)."""
         multiples = {name: self.sc.step_multiple(name) for name in self.components}
         period = reduce(math.lcm, multiples.values(), 1)
         if period > 1_000_000:
             raise ScenarioError(self.sc.path, "components", f"step multiples {multiples} repeat only every "
                                                               f"{period} base steps; choose commensurate steps")
-        return [tuple((self.components[name], self._copies[name], k * self.sc.step)
+        index = {name: i for i, name in enumerate(self.components)}
+        fed = {name: tuple(sorted({index[con.dst[0]] for con in self.sc.connections if con.src[0] == name}))
+               for name in self.components}
+        return [tuple((self.components[name], self._copies[name], k * self.sc.step, index[name], fed[name])
                       for name, k in multiples.items() if r % k == 0) for r in range(period)]
 
     def close(self, fatal_component: str | None = None) -> None:

@@ -128,6 +128,8 @@ class ExudynArm:
         self.solver = exu.MainSolverImplicitSecondOrder()
         self.solver.InitializeSolver(mbs, s)
         self._sd = mbs.systemData
+        self._it = self.solver.it      # the solver's own time-integration state (a live reference)
+        self._it.currentStepSize = self._h = self.h_max
 
     # -- parameters that may change during a run --------------------------------
     def set_payload(self, m_payload: float) -> None:
@@ -148,13 +150,16 @@ class ExudynArm:
         p = self.p
         if (M1, M2, F_sup_x, F_sup_z) != self._inputs:
             self._reconcile_start_acceleration(M1, M2, F_sup_x, F_sup_z)
-        n_sub = max(1, math.ceil(dt / self.h_max - 1e-9))
+        n_sub = 1 if dt <= self.h_max else math.ceil(dt / self.h_max - 1e-9)
         h = dt / n_sub
-        mbs, solver, settings, it = self.mbs, self.solver, self.settings, self.solver.it
+        it = self._it
+        if h != self._h:          # Exudyn keeps the step size from one SolveSteps to the next
+            it.currentStepSize = self._h = h
         t_end = self.t + dt
         f2 = M2 / p.l2
         f1 = (M1 - M2) / p.l1
         ka = p.a_contact / p.l1
+        set_load, load1, load2 = self.mbs.SetLoadParameter, self._load1, self._load2
         for k in range(n_sub):
             if k > 0:
                 self._read_state()
@@ -162,14 +167,12 @@ class ExudynArm:
             a1 = self._phi[0] + 0.5 * h * self._rates[0]
             a2 = self._phi[1] + 0.5 * h * self._rates[1]
             c1, s1, c2, s2 = math.cos(a1), math.sin(a1), math.cos(a2), math.sin(a2)
-            mbs.SetLoadParameter(self._load1, "loadVector",
-                                 [f1 * c1 - f2 * c2 + ka * F_sup_x, f1 * s1 - f2 * s2 + ka * F_sup_z, 0.0])
-            mbs.SetLoadParameter(self._load2, "loadVector", [f2 * c2, f2 * s2, 0.0])
-            it.currentStepSize = h
+            set_load(load1, "loadVector", [f1 * c1 - f2 * c2 + ka * F_sup_x, f1 * s1 - f2 * s2 + ka * F_sup_z, 0.0])
+            set_load(load2, "loadVector", [f2 * c2, f2 * s2, 0.0])
             it.endTime = t_end if k == n_sub - 1 else self.t + (k + 1) * h
-            if not solver.SolveSteps(mbs, settings):
+            if not self.solver.SolveSteps(self.mbs, self.settings):
                 raise RuntimeError(f"Exudyn solver failed between t={self.t + k * h:.6f} s and "
-                                   f"{self.t + (k + 1) * h:.6f} s: {solver.GetErrorString()}")
+                                   f"{self.t + (k + 1) * h:.6f} s: {self.solver.GetErrorString()}")
         self.t = t_end
         self._inputs = (M1, M2, F_sup_x, F_sup_z)
         self.outputs = self._compute_outputs()
@@ -221,5 +224,6 @@ class ExudynArm:
         F_sh_z = p.m1 * (acc[1] + p.g) + mh * (acc[3] + p.g) - Fz_sup
         kinetic = 0.5 * (p.m1 * (v[0] ** 2 + v[1] ** 2) + mh * (v[2] ** 2 + v[3] ** 2))
         potential = p.g * (p.m1 * ze + mh * zh)
-        return ArmOutputs(phi1, phi2, w1, w2, phi2 - phi1, w2 - w1, xe, ze, xh, zh, xc, zc, vxc, vzc,
+        return ArmOutputs(phi1, phi2, w1, w2, phi2 - phi1, w2 - w1, xe, ze, xh, zh,
+                          xc, zc, vxc, vzc,
                           F_sh_x, F_sh_z, kinetic + potential)

@@ -80,6 +80,33 @@ Odd  = {{ fmu = "{test_fmus}/StepClock.fmu", step = 0.007 }}
         assert np.array_equal(res[f"{name}.n_steps"][1:], (r - 1) // k + 1), name
 
 
+@pytest.mark.parametrize("coupling", ["gauss-seidel", "jacobi"])
+def test_inputs_are_set_only_after_their_source_stepped(tmp_path, test_fmus, coupling):
+    """A 1 ms component fed by a 10 ms one: it still sees every new value at the
+    right tick, but is given it only once per change (FMI inputs keep their value)."""
+    sc = write_toml(tmp_path / f"fed_{coupling}.toml", f"""
+[scenario]
+stop = 0.07
+step = 0.001
+coupling = "{coupling}"
+[components]
+Fast = {{ fmu = "{test_fmus}/StepClock.fmu" }}
+Slow = {{ fmu = "{test_fmus}/StepClock.fmu", step = 0.010 }}
+[connections]
+"Fast.u" = "Slow.t_step"
+""")
+    summary, res = run_scenario(sc, None)
+    assert summary["complete"]
+    n = np.arange(70)                               # Fast's steps, at ticks n
+    # Fast steps before Slow (system order) in Gauss-Seidel, and Jacobi reads the
+    # outputs of the tick before: either way Fast at tick n sees Slow's output after
+    # its last step before tick n; at tick 0 the initial output, -1.
+    seen = np.where(n == 0, -1.0, 0.010 * ((n - 1) // 10))
+    assert np.allclose(res["Fast.u_seen"][1:], seen, atol=1e-12, rtol=0)
+    # set at tick 0 (first step), then once after each of Slow's 7 steps (ticks 1, 11, ..., 61)
+    assert res["Fast.n_sets"][-1] - res["Fast.n_sets"][0] == 1 + 7
+
+
 def test_fmu_error_stops_the_run_and_keeps_results(tmp_path, test_fmus):
     sc = write_toml(tmp_path / "fail.toml", f"""
 [scenario]
