@@ -6,8 +6,9 @@
    (`mpc`), and an oracle: the best support under the same force limits with
    perfect knowledge of the true plant, found by iterative learning control on
    the full co-simulation (start: F = clip((M1_unsupported - r)/a, 0, F_cap),
-   led by the cobot's delay + lag; then F += (M1 - r)/a per iteration, 12
-   iterations, played back through the cobot in follow mode).
+   led by the cobot's delay + lag; then F += (M1 - r)/a per iteration, played
+   back through the cobot in follow mode, until an iteration improves the M1
+   std by less than 2 % (at most 40 iterations: it converges in about 25).
    The MPC also runs without sensor noise (the oracle uses no sensor), and the
    std per task cycle shows how the repetitive MPC converges from its start.
 2. The MPC with +0.5 kg payload, muscles 20 % weaker than the task controller
@@ -93,12 +94,12 @@ def mpc_scenario(out, name, fmu="ControllerC", parameters=""):
     return scenario(out, name, comp.format(fmu=FMUS / f"{fmu}.fmu"), con, par + parameters)
 
 
-def oracle(out: Path, unsupported, iterations: int = 12):
+def oracle(out: Path, unsupported, max_iterations: int = 40, rel_tol: float = 0.02):
     t = unsupported["time"]
     lead = lambda m: np.interp(t + LEAD, t, m)
     F = np.clip((lead(unsupported["Task.M1"]) - REF) / A_CONTACT, 0.0, F_CAP)
-    history = []
-    for i in range(iterations):
+    history, best = [], None
+    for i in range(max_iterations):
         csv = out / f"oracle_force_{i}.csv"
         np.savetxt(csv, np.column_stack([t, F]), delimiter=",", header="time,F", comments="", fmt="%.10g")
         path = scenario(out, f"oracle_{i}", f'Playback = {{ fmu = "{FMUS / "Playback.fmu"}", step = 0.001 }}',
@@ -106,8 +107,12 @@ def oracle(out: Path, unsupported, iterations: int = 12):
                         f'"Cobot.mode" = 1\n"Playback.file" = "{csv}"\n"Playback.column" = "F"\n')
         _, res = run(path)
         history.append(m1_std(res))
+        if best is None or history[-1] < m1_std(best):
+            best = res
+        if len(history) > 1 and history[-1] > (1.0 - rel_tol) * history[-2]:
+            break
         F = np.clip(F + (lead(res["Task.M1"]) - REF) / A_CONTACT, 0.0, F_CAP)
-    return res, history
+    return best, history
 
 
 def python_solve_times(n: int = 1500) -> np.ndarray:
@@ -177,7 +182,7 @@ def plot(path: Path, runs: dict) -> None:
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(11, 4.5))
     for name, (res, std) in runs.items():
-        ax.plot(res["time"], res["Task.M1"], lw=0.9, label=f"{name} (std {std:.2f} N·m)")
+        ax.plot(res["time"], res["Task.M1"], lw=0.9, label=f"{name} (std {std:.3f} N·m)")
     ax.axvline(T_FROM, color="0.5", ls=":", lw=0.8)
     ax.set(xlabel="time (s)", ylabel="M1 (N·m)", title="shoulder torque: unsupported, profile playback, MPC, oracle")
     ax.grid(alpha=0.3)
@@ -229,19 +234,25 @@ def main(argv=None) -> int:
     # the oracle sees no sensor: the MPC without sensor noise separates noise from model error
     _, mpc_clean = run(mpc_scenario(out, "mpc_no_noise", fmu="Controller", parameters='"Task.M1_noise_std" = 0.0\n'))
     runs["MPC, no sensor noise"] = (mpc_clean, m1_std(mpc_clean))
+    # what a clean sensor allows: no memory filter, almost no plain move penalty (learning by r_period)
+    _, mpc_sharp = run(mpc_scenario(out, "mpc_no_noise_sharp", fmu="Controller",
+                                    parameters='"Task.M1_noise_std" = 0.0\n"Controller.memory_smoothing" = 0\n'
+                                               '"Controller.r_move" = 0.0003\n'))
+    runs["MPC, no sensor noise, tuned for it"] = (mpc_sharp, m1_std(mpc_sharp))
     orc, history = oracle(out, unsup)
     runs["oracle"] = (orc, m1_std(orc))
     for name, (res, std) in runs.items():
         figures[name] = {"M1_std_Nm": std, "F_sup_max_N": float(res["Cobot.F_sup"].max()),
                          "F_sup_min_N": float(res["Cobot.F_sup"].min())}
     figures["oracle"]["ilc_iterations_M1_std_Nm"] = history
-    for name in ("MPC", "MPC, no sensor noise", "oracle"):
+    for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it", "oracle"):
         figures[name]["M1_std_per_cycle_Nm"] = m1_std_per_cycle(runs[name][0])
     u, m, o = (figures[k]["M1_std_Nm"] for k in ("unsupported", "MPC", "oracle"))
     figures["MPC"]["reduction_vs_unsupported_percent"] = 100 * (1 - m / u)
     figures["oracle"]["reduction_vs_unsupported_percent"] = 100 * (1 - o / u)
     figures["MPC"]["ratio_to_oracle"] = m / o
-    figures["MPC, no sensor noise"]["ratio_to_oracle"] = figures["MPC, no sensor noise"]["M1_std_Nm"] / o
+    for name in ("MPC, no sensor noise", "MPC, no sensor noise, tuned for it"):
+        figures[name]["ratio_to_oracle"] = figures[name]["M1_std_Nm"] / o
     plot(out / "comparison.png", runs)
 
     robust = {}
@@ -262,17 +273,19 @@ def main(argv=None) -> int:
 
     times = timing(mpc)
     summary = {"window_s": [T_FROM, T_STOP], "reference_Nm": REF, "figures": figures, "robustness": robust,
-               "timing": times, "oracle": "iterative learning control on the full co-simulation, 12 iterations, "
+               "timing": times, "oracle": f"iterative learning control on the full co-simulation, {len(history)} iterations "
+               "(until one improves by < 2 %), "
                                            "force played back through the cobot (follow mode)",
                "machine": platform.node()}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     lines = ["| run | M1 std (N·m) | reduction vs unsupported |", "|---|---|---|"]
-    for name in ("unsupported", "profile playback", "MPC", "MPC, no sensor noise", "oracle"):
+    for name in ("unsupported", "profile playback", "MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it",
+                 "oracle"):
         std = figures[name]["M1_std_Nm"]
-        lines.append(f"| {name} | {std:.3f} | {100 * (1 - std / u):.1f} % |")
+        lines.append(f"| {name} | {std:.4f} | {100 * (1 - std / u):.1f} % |")
     lines += ["", "M1 std per task cycle from 12 s (N·m):"]
-    for name in ("MPC", "MPC, no sensor noise", "oracle"):
-        lines.append(f"- {name}: " + ", ".join(f"{x:.3f}" for x in figures[name]["M1_std_per_cycle_Nm"]))
+    for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it", "oracle"):
+        lines.append(f"- {name}: " + ", ".join(f"{x:.4f}" for x in figures[name]["M1_std_per_cycle_Nm"]))
     lines += ["", "| MPC variant | M1 std unsupported | M1 std MPC | reduction | F_cmd range (N) | status counts |",
               "|---|---|---|---|---|---|"]
     for name, r in robust.items():
@@ -280,7 +293,7 @@ def main(argv=None) -> int:
                      f"{r['reduction_percent']:.1f} % | {r['F_cmd_min_N']:.1f} .. {r['F_cmd_max_N']:.1f} | "
                      f"{r['status_counts']} |")
     lines += ["", timing_line(times),
-              f"MPC / oracle residual: {m / o:.2f}; oracle ILC iterations: " + ", ".join(f"{h:.3f}" for h in history)]
+              f"MPC / oracle residual: {m / o:.2f}; oracle ILC iterations: " + ", ".join(f"{h:.4f}" for h in history)]
     (out / "report.md").write_text("# HAVOK-MPC report\n\n" + "\n".join(lines) + "\n")
     print("\n".join(lines))
     exit_process(0)

@@ -21,6 +21,7 @@ PORTS = (
     parameter("n_moves", S.n_moves, "", "free (blocked) command moves over the horizon"),
     parameter("q_track", S.q_track, "1", "weight of the torque tracking error, per (N.m)^2"),
     parameter("r_move", S.r_move, "1", "weight of command changes, per N^2"),
+    parameter("r_period", S.r_period, "1", "weight of command changes against one task period earlier, per N^2"),
     parameter("F_cap", S.F_cap, "N", "largest force command (the cobot's cap)"),
     parameter("rate_limit", S.rate_limit, "N/s", "command rate limit"),
     parameter("M1_min", S.y_min, "N.m", "soft lower bound of the predicted shoulder torque"),
@@ -40,7 +41,7 @@ PORTS = (
 
 def settings_from(values, idx) -> MpcSettings:
     v, i = values, idx
-    return MpcSettings(horizon=v[i.horizon], n_moves=v[i.n_moves], q_track=v[i.q_track], r_move=v[i.r_move],
+    return MpcSettings(horizon=v[i.horizon], n_moves=v[i.n_moves], q_track=v[i.q_track], r_move=v[i.r_move], r_period=v[i.r_period],
                        F_cap=v[i.F_cap], rate_limit=v[i.rate_limit], y_min=v[i.M1_min], y_max=v[i.M1_max],
                        soft_points=v[i.soft_points], blocking=blocking_name(v[i.blocking]),
                        memory_smoothing=v[i.memory_smoothing])

@@ -13,12 +13,21 @@ N/n_moves samples):
 with Phi = [C A^j], Gamma the Toeplitz matrix of Markov parameters and M the
 blocking matrix. The QP, in z = [U_b, s]:
 
-    min  q_track |y_hat - r|^2 + r_move |D U_b - e1 u_prev|^2 + w_slack s^2 + w_slack_l1 s
+    min  q_track |y_hat - r|^2 + r_move |D U_b - e1 u_prev|^2 + r_period |M U_b - u_P|^2
+         + w_slack s^2 + w_slack_l1 s
     s.t. 0 <= U_b <= F_cap                                  (the support only pushes)
          |D U_b - e1 u_prev| <= du_max                       (rate limit per sample)
          y_min - s <= y_hat(block ends) <= y_max + s, s >= 0  (soft output bounds)
 
-is built once as a casadi Function around the qrqp solver (dense active set,
+u_P: the commands one task period earlier, read from the window's periodic
+memory. Its weight makes the MPC a repetitive controller that learns: repeating
+last period's command costs nothing, so the steady state tracks exactly where
+the limits allow, and r_period sets how fast (and how much measurement noise)
+the command changes from one period to the next. r_move penalises plain
+sample-to-sample changes; it also penalises the moves a periodic command needs,
+which leaves a residual.
+
+The QP is built once as a casadi Function around the qrqp solver (dense active set,
 code-generated as self-contained C for the PLC FMU), warm-started from the
 previous solution. A safety layer clips whatever comes out to the limits and
 the rate; if the solver fails or an input is not finite, the command ramps the
@@ -88,6 +97,7 @@ class MpcSettings:
     n_moves: int = 10            # free moves (blocked) over the horizon
     q_track: float = 1.0         # 1/(N*m)^2, torque tracking weight
     r_move: float = 1e-2         # 1/N^2, weight of command changes (best under the 0.05 N*m sensor noise)
+    r_period: float = 1e-3       # 1/N^2, weight of changes against the command one period earlier
     F_cap: float = 150.0         # N, upper force limit (ISO/TS 15066, upper arm)
     rate_limit: float = 2000.0   # N/s, command rate limit (the cobot's)
     y_min: float = -30.0         # N*m, soft bounds on the predicted torque
@@ -107,8 +117,9 @@ class MpcSettings:
         for name in ("q_track", "F_cap", "rate_limit"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if not self.r_move >= 0:
-            raise ValueError(f"r_move must be >= 0, got {self.r_move}")
+        for name in ("r_move", "r_period"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.y_min < self.y_max:
             raise ValueError(f"y_min {self.y_min} must be below y_max {self.y_max}")
         if not 0 <= self.memory_smoothing <= MAX_MEMORY_SMOOTHING:
@@ -172,9 +183,32 @@ class SurrogateMPC:
         k = min(settings.soft_points, N)   # spread over the horizon, last point included
         self.soft_rows = np.unique(np.round(np.linspace(N / k, N, k)).astype(int) - 1)
         self.G = Gamma @ M
+        self.M = M
+        self._period_terms(model.window.period, settings.r_period)
         self.e_off = float(model.y_offset[0]) - Gamma @ np.full(N, float(model.u_offset[0]))
         self._build(Phi)
         self.reset()
+
+    def _period_terms(self, P: int, r_period: float) -> None:
+        """u_P = (the horizon's commands u_{k+1+i}, i < N, one period earlier) as
+        S x + s_prev u_k + T u_horizon: from the memory in the state x (lag P-1-i >= 1),
+        the command applied now (lag 0) or an earlier horizon sample (P <= i)."""
+        N = self.N
+        if P == 0:
+            if r_period > 0:
+                raise ValueError("r_period needs a periodic window model (the model has no period)")
+            self.period_rows, self.period_now, self.period_shift = [], np.zeros(N), np.zeros((N, N))
+            return
+        rows, now, T = [], np.zeros(N), np.zeros((N, N))
+        for i in range(N):
+            lag = P - 1 - i
+            if lag >= 1:
+                rows.append((i, self.model.window.input_index(lag)))
+            elif lag == 0:
+                now[i] = 1.0
+            else:
+                T[i, i - P] = 1.0
+        self.period_rows, self.period_now, self.period_shift = rows, now, T
 
     # -- the QP as one casadi Function (also what is code-generated for the PLC) --------
     def _build(self, Phi):
@@ -187,10 +221,10 @@ class SurrogateMPC:
         x = ca.MX.sym("x", self.model.nx)                # window state (deviations)
         r = ca.MX.sym("r")                              # torque reference
         u_prev = ca.MX.sym("u_prev")                    # command applied now
-        w = ca.MX.sym("w", 8)                           # q_track, r_move, F_cap, du_max, y_min, y_max, w_s, w_l1
+        w = ca.MX.sym("w", 9)                           # q_track, r_move, F_cap, du_max, y_min, y_max, w_s, w_l1, r_period
         ns = len(self.soft_rows)
         z0, lam_x0, lam_a0 = ca.MX.sym("z0", nz), ca.MX.sym("lam_x0", nz), ca.MX.sym("lam_a0", nm + 2 * ns)
-        q, rm, F_cap, du, y_lo, y_hi, ws, wl = (w[i] for i in range(8))
+        q, rm, F_cap, du, y_lo, y_hi, ws, wl, rp = (w[i] for i in range(9))
         # one step with the command already decided, then the horizon: Phi A x + Phi B u_prev
         PhiA = (Phi @ sp.csr_matrix(self.model.A)).tocsr()
         PhiA.eliminate_zeros()
@@ -202,11 +236,19 @@ class SurrogateMPC:
         u_dev = u_prev - float(self.model.u_offset[0])
         free = ca.mtimes(PhiAT.T, x) + ca.DM(PhiB) * u_dev + ca.DM(self.e_off)   # torque with U_b = 0
         e0 = free - r
-        GtG, DtD = ca.DM(Gs_full.T @ Gs_full), ca.DM(f * f * (D.T @ D))
-        H = ca.blockcat([[2 * (q * GtG + rm * DtD), ca.DM.zeros(nm, 1)], [ca.DM.zeros(1, nm), 2 * ws]])
+        # period term: |M U_b - u_P|^2 = |K U_b - c|^2 with K = (I - T) M, c = S x + s_prev u_prev
+        K = (np.eye(self.N) - self.period_shift) @ self.M
+        GtG, DtD, KtK = ca.DM(Gs_full.T @ Gs_full), ca.DM(f * f * (D.T @ D)), ca.DM(f * f * (K.T @ K))
+        H = ca.blockcat([[2 * (q * GtG + rm * DtD + rp * KtK), ca.DM.zeros(nm, 1)], [ca.DM.zeros(1, nm), 2 * ws]])
         e1 = np.zeros(nm)
         e1[0] = 1.0
-        g = ca.vertcat(2 * (q * ca.mtimes(ca.DM(Gs_full.T), e0) - rm * f * u_prev * ca.DM(D.T @ e1)), wl)
+        c = ca.DM(self.period_now) * u_prev
+        if self.period_rows:   # last period's commands, from the memory in x (deviations)
+            rows, idx = zip(*self.period_rows)
+            S = ca.DM(ca.Sparsity.triplet(self.N, self.model.nx, list(rows), list(idx)), 1.0)
+            c += ca.mtimes(S, x) + ca.DM(np.isin(np.arange(self.N), rows).astype(float)) * float(self.model.u_offset[0])
+        g_moves = q * ca.mtimes(ca.DM(Gs_full.T), e0) - rm * f * u_prev * ca.DM(D.T @ e1) - rp * f * ca.mtimes(ca.DM(K.T), c)
+        g = ca.vertcat(2 * g_moves, wl)
         Gsoft = Gs_full[self.soft_rows]
         A = ca.DM(np.block([[f * D, np.zeros((nm, 1))], [Gsoft, -np.ones((ns, 1))], [Gsoft, np.ones((ns, 1))]]))
         ys = free[self.soft_rows.tolist()]
@@ -227,7 +269,7 @@ class SurrogateMPC:
         s = self.s
         self.du_max = s.rate_limit * self.dt             # N per sample
         self.weights = np.array([s.q_track, s.r_move, s.F_cap, self.du_max, s.y_min, s.y_max, s.w_slack,
-                                 s.w_slack_l1])       # the QP's parameter vector w
+                                 s.w_slack_l1, s.r_period])       # the QP's parameter vector w
 
     # -- running -------------------------------------------------------------------
     def reset(self) -> None:

@@ -60,14 +60,17 @@ def test_never_outside_limits_or_faster_than_the_rate(small_model, ys, rs, F_cap
 @pytest.mark.parametrize("model_source", ["small", "default"])
 def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, model_source):
     """Plant = model, started at rest (no task motion in the window): the torque follows
-    a step of the reference with zero steady-state error (solver tolerance, 1e-6 N*m)."""
+    a step of the reference with zero steady-state error (solver tolerance, 1e-6 N*m).
+    The period term (r_period) makes the MPC learn a new command over task periods
+    (the error shrinks 10-30x per period here), so each level is checked after six."""
     model = small_model if model_source == "small" else load_model(MODEL)
     mpc = SurrogateMPC(model, MpcSettings())
     A, B, C = model._A, model.B[:, 0], model.C[0]
+    P = model.window.period
     x = np.zeros(model.nx)
     u_applied, ys = 0.0, []
-    for k in range(1200):
-        r = -2.0 if k < 600 else -5.0
+    for k in range(12 * P):
+        r = -2.0 if k < 6 * P else -5.0
         y = float(C @ x) + model.y_offset[0]
         ys.append(y)
         u_next = mpc.step(x, r)                 # decided now, applied from the next sample
@@ -75,7 +78,8 @@ def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, mod
         u_applied = u_next
         assert mpc.status == MpcStatus.OK
     ys = np.array(ys)
-    assert np.max(np.abs(ys[500:600] + 2.0)) < 1e-6 and np.max(np.abs(ys[1100:] + 5.0)) < 1e-6
+    assert np.max(np.abs(ys[6 * P - P // 6:6 * P] + 2.0)) < 1e-6
+    assert np.max(np.abs(ys[12 * P - P // 6:] + 5.0)) < 1e-6
 
 
 def test_smoothed_history_keeps_ramps_and_cuts_noise():
@@ -147,6 +151,29 @@ def test_python_and_c_controllers_give_the_same_commands(project_fmus, tmp_path)
     assert np.array_equal(r_py["Controller.status"], r_c["Controller.status"])
     # and the MPC does its job: M1 far steadier than without support
     assert s_py["metrics"]["M1_std_Nm"] < 0.1 * 6.0
+
+
+def test_period_term_removes_the_move_penalty_floor(project_fmus, tmp_path):
+    """`mpc` without sensor noise and without the memory filter (ControllerC): with the
+    plain move penalty only, the moves a periodic support needs are penalised every
+    period and a residual stays (0.020 N*m); with the period term instead (and a move
+    penalty 30x smaller), repeating last period's command is free and the MPC keeps
+    learning (0.008 N*m). Asserted: the fourth task cycle's M1 std at least halves."""
+    from cosim.runner import run_scenario
+    base = ((ROOT / "cosim" / "scenarios" / "mpc.toml").read_text()
+            .replace('"../systems/teststand.toml"', f'"{ROOT}/cosim/systems/teststand.toml"')
+            .replace('"../../build/fmus/Controller.fmu"', f'"{project_fmus}/ControllerC.fmu"')
+            .replace("stop = 60.0", "stop = 36.0")
+            .replace('"Task.M1_noise_std" = 0.05', '"Task.M1_noise_std" = 0.0')
+            + '"Controller.memory_smoothing" = 0\n')
+    stds = {}
+    for name, weights in (("move", '"Controller.r_move" = 0.01\n"Controller.r_period" = 0.0\n'),
+                          ("period", '"Controller.r_move" = 0.0003\n"Controller.r_period" = 0.001\n')):
+        summary, res = run_scenario(write_toml(tmp_path / f"{name}.toml", base + weights), None)
+        assert summary["complete"]
+        cycle = (res["time"] >= 30.0) & (res["time"] < 36.0)
+        stds[name] = float(np.std(res["Task.M1"][cycle]))
+    assert stds["period"] < 0.5 * stds["move"], stds
 
 
 def test_controller_c_sources(project_fmus, tmp_path):

@@ -62,7 +62,7 @@ typedef struct {
     /* MPC */
     double *x, *w_qp;
     double z[NZ], lam_x[NZ], lam_a[NA], z_out[NZ], lam_x_out[NZ], lam_a_out[NA];
-    double u_last, weights[8];
+    double u_last, weights[9];   /* the QP's parameter vector w, as models/mpc.py */
     const casadi_real **arg;
     casadi_real **res;
     casadi_int *iw;
@@ -176,8 +176,9 @@ static int check_configuration(Instance *c) {
         return 0;
     }
     if (!(c->real[VR_F_cap] > 0) || !(c->real[VR_rate_limit] > 0) || !(c->real[VR_q_track] > 0) ||
-        !(c->real[VR_r_move] >= 0) || !(c->real[VR_M1_min] < c->real[VR_M1_max])) {
-        logf_(c, fmi2Error, "ControllerC: F_cap, rate_limit, q_track must be > 0, r_move >= 0, M1_min < M1_max");
+        !(c->real[VR_r_move] >= 0) || !(c->real[VR_r_period] >= 0) || !(c->real[VR_M1_min] < c->real[VR_M1_max])) {
+        logf_(c, fmi2Error, "ControllerC: F_cap, rate_limit, q_track must be > 0, r_move and r_period >= 0, "
+              "M1_min < M1_max");
         return 0;
     }
     return 1;
@@ -205,6 +206,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
     c->weights[5] = c->real[VR_M1_max];
     c->weights[6] = W_SLACK;
     c->weights[7] = W_SLACK_L1;
+    c->weights[8] = c->real[VR_r_period];
     set_kernel(c, c->integer[VR_memory_smoothing]);
     c->mode = MODE_STEP;
     return fmi2OK;

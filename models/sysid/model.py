@@ -47,6 +47,12 @@ class Window:
         """Earliest sample index k whose state the history determines."""
         return max(self.q - 1, self.p) + self.period
 
+    def input_index(self, lag: int) -> int:
+        """Index in the state of u_{k-lag} (first input) in the periodic memory, 1 <= lag <= P."""
+        if not 1 <= lag <= self.period:
+            raise ValueError(f"lag {lag} is outside the periodic memory 1..{self.period}")
+        return self.q * self.ny + self.p * self.nu + self.period * self.ny + (lag - 1) * self.nu
+
     def states(self, y: np.ndarray, u: np.ndarray, ks: np.ndarray) -> np.ndarray:
         """States at sample indices ks (dim x len(ks)), from deviation signals y (N x ny), u (N x nu)."""
         ks = np.asarray(ks)
