@@ -273,9 +273,9 @@ def main(argv=None) -> int:
 
     times = timing(mpc)
     summary = {"window_s": [T_FROM, T_STOP], "reference_Nm": REF, "figures": figures, "robustness": robust,
-               "timing": times, "oracle": f"iterative learning control on the full co-simulation, {len(history)} iterations "
-               "(until one improves by < 2 %), "
-                                           "force played back through the cobot (follow mode)",
+               "timing": times,
+               "oracle": f"iterative learning control on the full co-simulation, {len(history)} iterations (until "
+                         "one improves by < 2 %), force played back through the cobot (follow mode)",
                "machine": platform.node()}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     lines = ["| run | M1 std (N·m) | reduction vs unsupported |", "|---|---|---|"]

@@ -98,6 +98,7 @@ class MpcSettings:
     q_track: float = 1.0         # 1/(N*m)^2, torque tracking weight
     r_move: float = 1e-2         # 1/N^2, weight of command changes (best under the 0.05 N*m sensor noise)
     r_period: float = 1e-3       # 1/N^2, weight of changes against the command one period earlier
+                                 # (periodic window models; no effect on a model without a period)
     F_cap: float = 150.0         # N, upper force limit (ISO/TS 15066, upper arm)
     rate_limit: float = 2000.0   # N/s, command rate limit (the cobot's)
     y_min: float = -30.0         # N*m, soft bounds on the predicted torque
@@ -184,21 +185,21 @@ class SurrogateMPC:
         self.soft_rows = np.unique(np.round(np.linspace(N / k, N, k)).astype(int) - 1)
         self.G = Gamma @ M
         self.M = M
-        self._period_terms(model.window.period, settings.r_period)
+        self._period_terms(model.window.period)
         self.e_off = float(model.y_offset[0]) - Gamma @ np.full(N, float(model.u_offset[0]))
         self._build(Phi)
         self.reset()
 
-    def _period_terms(self, P: int, r_period: float) -> None:
+    def _period_terms(self, P: int) -> None:
         """u_P = (the horizon's commands u_{k+1+i}, i < N, one period earlier) as
         S x + s_prev u_k + T u_horizon: from the memory in the state x (lag P-1-i >= 1),
         the command applied now (lag 0) or an earlier horizon sample (P <= i)."""
         N = self.N
-        if P == 0:
-            if r_period > 0:
-                raise ValueError("r_period needs a periodic window model (the model has no period)")
+        if P == 0:   # no periodic memory: the term would pull every command to 0; leave it out
             self.period_rows, self.period_now, self.period_shift = [], np.zeros(N), np.zeros((N, N))
+            self.period_active = False
             return
+        self.period_active = True
         rows, now, T = [], np.zeros(N), np.zeros((N, N))
         for i in range(N):
             lag = P - 1 - i
@@ -221,7 +222,7 @@ class SurrogateMPC:
         x = ca.MX.sym("x", self.model.nx)                # window state (deviations)
         r = ca.MX.sym("r")                              # torque reference
         u_prev = ca.MX.sym("u_prev")                    # command applied now
-        w = ca.MX.sym("w", 9)                           # q_track, r_move, F_cap, du_max, y_min, y_max, w_s, w_l1, r_period
+        w = ca.MX.sym("w", 9)   # q_track, r_move, F_cap, du_max, y_min, y_max, w_s, w_l1, r_period
         ns = len(self.soft_rows)
         z0, lam_x0, lam_a0 = ca.MX.sym("z0", nz), ca.MX.sym("lam_x0", nz), ca.MX.sym("lam_a0", nm + 2 * ns)
         q, rm, F_cap, du, y_lo, y_hi, ws, wl, rp = (w[i] for i in range(9))
@@ -237,7 +238,7 @@ class SurrogateMPC:
         free = ca.mtimes(PhiAT.T, x) + ca.DM(PhiB) * u_dev + ca.DM(self.e_off)   # torque with U_b = 0
         e0 = free - r
         # period term: |M U_b - u_P|^2 = |K U_b - c|^2 with K = (I - T) M, c = S x + s_prev u_prev
-        K = (np.eye(self.N) - self.period_shift) @ self.M
+        K = (np.eye(self.N) - self.period_shift) @ self.M if self.period_active else np.zeros_like(self.M)
         GtG, DtD, KtK = ca.DM(Gs_full.T @ Gs_full), ca.DM(f * f * (D.T @ D)), ca.DM(f * f * (K.T @ K))
         H = ca.blockcat([[2 * (q * GtG + rm * DtD + rp * KtK), ca.DM.zeros(nm, 1)], [ca.DM.zeros(1, nm), 2 * ws]])
         e1 = np.zeros(nm)
@@ -246,8 +247,10 @@ class SurrogateMPC:
         if self.period_rows:   # last period's commands, from the memory in x (deviations)
             rows, idx = zip(*self.period_rows)
             S = ca.DM(ca.Sparsity.triplet(self.N, self.model.nx, list(rows), list(idx)), 1.0)
-            c += ca.mtimes(S, x) + ca.DM(np.isin(np.arange(self.N), rows).astype(float)) * float(self.model.u_offset[0])
-        g_moves = q * ca.mtimes(ca.DM(Gs_full.T), e0) - rm * f * u_prev * ca.DM(D.T @ e1) - rp * f * ca.mtimes(ca.DM(K.T), c)
+            from_memory = np.isin(np.arange(self.N), rows).astype(float)
+            c += ca.mtimes(S, x) + ca.DM(from_memory) * float(self.model.u_offset[0])
+        g_moves = (q * ca.mtimes(ca.DM(Gs_full.T), e0) - rm * f * u_prev * ca.DM(D.T @ e1)
+                   - rp * f * ca.mtimes(ca.DM(K.T), c))
         g = ca.vertcat(2 * g_moves, wl)
         Gsoft = Gs_full[self.soft_rows]
         A = ca.DM(np.block([[f * D, np.zeros((nm, 1))], [Gsoft, -np.ones((ns, 1))], [Gsoft, np.ones((ns, 1))]]))

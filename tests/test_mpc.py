@@ -82,6 +82,21 @@ def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, mod
     assert np.max(np.abs(ys[12 * P - P // 6:] + 5.0)) < 1e-6
 
 
+def test_period_term_has_no_effect_without_a_period(small_model):
+    """A window model without a period has no memory of last period's commands: the
+    default r_period must neither fail nor change a single command."""
+    data = IOData(np.clip(20 + 15 * np.sign(np.sin(np.arange(2000) * 0.37)), 0, 150),
+                  np.sin(np.arange(2000) * 0.05), 0.01)
+    flat = HAVOKc(q=8, p=8).fit(data).model
+    assert flat.window.period == 0
+    runs = []
+    for r_period in (0.0, 1e-3):
+        mpc = SurrogateMPC(flat, MpcSettings(horizon=0.2, n_moves=5, r_period=r_period))
+        x = np.zeros(flat.nx)
+        runs.append([mpc.step(x + 0.1 * k, -2.0) for k in range(20)])
+    assert runs[0] == runs[1]
+
+
 def test_smoothed_history_keeps_ramps_and_cuts_noise():
     """The periodic memory's low-pass (binomial, half-width m): unit DC gain, symmetric,
     so a ramp passes unchanged (to rounding, 1e-12); white noise keeps sum(w^2) of its
