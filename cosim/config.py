@@ -223,6 +223,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if record is not None:
         for j, r in enumerate(record):
             _variable_ref(sc, f"record[{j}]", r)
+            if r in record[:j]:
+                raise sc.error(f"record[{j}]", f"{r!r} is already recorded (record[{record.index(r)}])")
     record_every = sc.get("record_every", int, 1)
     if record_every < 1:
         raise sc.error("record_every", f"expected an integer >= 1, got {record_every}")

@@ -179,6 +179,8 @@ BAD = [
      "A.a is Real"),
     ("[scenario]\nstop = 1.0\nstep = 0.001\n[components]\nA = {{ fmu = \"{f}\" }}\n[[events]]\ntime = 0.5\nset = {{ \"A.a\" = 2.0 }}\n",
      "events can set inputs and tunable parameters only"),
+    ("[scenario]\nstop = 1.0\nstep = 0.001\nrecord = [\"A.y\", \"A.y\"]\n[components]\nA = {{ fmu = \"{f}\" }}\n",
+     "scenario.record[1]: 'A.y' is already recorded"),
     ("[scenario\nstop = 1.0\n", "not valid TOML"),
 ]
 
