@@ -177,16 +177,24 @@ def stats(x: np.ndarray) -> dict:
 
 
 def plot(path: Path, runs: dict) -> None:
+    """All runs at full scale; below, the controlled ones (MPC variants, oracle) as
+    M1 - M1_ref at a scale where they differ."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(11, 4.5))
+    fig, (ax, zoom) = plt.subplots(2, 1, figsize=(11, 7.5), height_ratios=[1.3, 1])
     for name, (res, std) in runs.items():
-        ax.plot(res["time"], res["Task.M1"], lw=0.9, label=f"{name} (std {std:.3f} N·m)")
+        line, = ax.plot(res["time"], res["Task.M1"], lw=0.9, label=f"{name} (std {std:.3f} N·m)")
+        if name.startswith("MPC") or name == "oracle":
+            k = res["time"] >= T_FROM
+            zoom.plot(res["time"][k], res["Task.M1"][k] - REF, lw=0.7, color=line.get_color(), label=name)
     ax.axvline(T_FROM, color="0.5", ls=":", lw=0.8)
     ax.set(xlabel="time (s)", ylabel="M1 (N·m)", title="shoulder torque: unsupported, profile playback, MPC, oracle")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
+    zoom.set(xlabel="time (s)", ylabel="M1 − M1_ref (N·m)", ylim=(-0.25, 0.25),
+             title="controlled runs from the start of the metrics window")
+    for a in (ax, zoom):
+        a.grid(alpha=0.3)
+        a.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
