@@ -133,9 +133,7 @@ def picture(path: Path, sample) -> None:
 
 
 def angles_plot(path: Path, results) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from cosim.plots import plt, save_figure
     fig, axes = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
     tr, p1t, p2t, _, _ = results[0]["_series"]
     axes[0].plot(tr, np.degrees(p1t), "k", lw=1.5, label="true phi1")
@@ -150,9 +148,7 @@ def angles_plot(path: Path, results) -> None:
     for a in axes:
         a.grid(alpha=0.3)
         a.legend(fontsize=7, ncol=3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv=None) -> int:

@@ -179,9 +179,7 @@ def stats(x: np.ndarray) -> dict:
 def plot(path: Path, runs: dict) -> None:
     """All runs at full scale; below, the controlled ones (MPC variants, oracle) as
     M1 - M1_ref at a scale where they differ."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from cosim.plots import plt, save_figure
     fig, (ax, zoom) = plt.subplots(2, 1, figsize=(11, 7.5), height_ratios=[1.3, 1])
     for name, (res, std) in runs.items():
         line, = ax.plot(res["time"], res["Task.M1"], lw=0.9, label=f"{name} (std {std:.3f} N·m)")
@@ -195,9 +193,7 @@ def plot(path: Path, runs: dict) -> None:
     for a in (ax, zoom):
         a.grid(alpha=0.3)
         a.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def timing(mpc_result) -> dict:

@@ -27,9 +27,7 @@ def rms_deviation(result) -> float:
 
 
 def plot(free, lqr, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from cosim.plots import plt, save_figure
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [2, 1]})
     for r, label in ((free, "free"), (lqr, "LQR")):
         a.plot(r["time"], r["Arm.x_hand"], label=label)
@@ -39,9 +37,7 @@ def plot(free, lqr, path: Path) -> None:
     for ax in (a, b):
         ax.grid(alpha=0.3)
         ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv=None) -> int:

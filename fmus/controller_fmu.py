@@ -41,9 +41,9 @@ PORTS = (
 
 def settings_from(values, idx) -> MpcSettings:
     v, i = values, idx
-    return MpcSettings(horizon=v[i.horizon], n_moves=v[i.n_moves], q_track=v[i.q_track], r_move=v[i.r_move], r_period=v[i.r_period],
-                       F_cap=v[i.F_cap], rate_limit=v[i.rate_limit], y_min=v[i.M1_min], y_max=v[i.M1_max],
-                       soft_points=v[i.soft_points], blocking=blocking_name(v[i.blocking]),
+    return MpcSettings(horizon=v[i.horizon], n_moves=v[i.n_moves], q_track=v[i.q_track], r_move=v[i.r_move],
+                       r_period=v[i.r_period], F_cap=v[i.F_cap], rate_limit=v[i.rate_limit], y_min=v[i.M1_min],
+                       y_max=v[i.M1_max], soft_points=v[i.soft_points], blocking=blocking_name(v[i.blocking]),
                        memory_smoothing=v[i.memory_smoothing])
 
 

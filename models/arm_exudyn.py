@@ -224,6 +224,5 @@ class ExudynArm:
         F_sh_z = p.m1 * (acc[1] + p.g) + mh * (acc[3] + p.g) - Fz_sup
         kinetic = 0.5 * (p.m1 * (v[0] ** 2 + v[1] ** 2) + mh * (v[2] ** 2 + v[3] ** 2))
         potential = p.g * (p.m1 * ze + mh * zh)
-        return ArmOutputs(phi1, phi2, w1, w2, phi2 - phi1, w2 - w1, xe, ze, xh, zh,
-                          xc, zc, vxc, vzc,
+        return ArmOutputs(phi1, phi2, w1, w2, phi2 - phi1, w2 - w1, xe, ze, xh, zh, xc, zc, vxc, vzc,
                           F_sh_x, F_sh_z, kinetic + potential)

@@ -191,16 +191,15 @@ class SurrogateMPC:
         self.reset()
 
     def _period_terms(self, P: int) -> None:
-        """u_P = (the horizon's commands u_{k+1+i}, i < N, one period earlier) as
-        S x + s_prev u_k + T u_horizon: from the memory in the state x (lag P-1-i >= 1),
-        the command applied now (lag 0) or an earlier horizon sample (P <= i)."""
+        """The period term |M U_b - u_P|^2 as |K U_b - c|^2, c = S x + s_now u_k: u_P, the
+        horizon's commands u_{k+1+i} (i < N) one period earlier, come from the memory in
+        the state x (lag P-1-i >= 1), the command applied now (lag 0) or an earlier
+        horizon sample (P <= i: moved into K = (I - T) M). Without a period, K = 0."""
         N = self.N
-        if P == 0:   # no periodic memory: the term would pull every command to 0; leave it out
-            self.period_rows, self.period_now, self.period_shift = [], np.zeros(N), np.zeros((N, N))
-            self.period_active = False
-            return
-        self.period_active = True
         rows, now, T = [], np.zeros(N), np.zeros((N, N))
+        if P == 0:   # no periodic memory: the term would pull every command to 0; leave it out
+            self.period_rows, self.period_now, self.period_K = rows, now, np.zeros_like(self.M)
+            return
         for i in range(N):
             lag = P - 1 - i
             if lag >= 1:
@@ -209,7 +208,7 @@ class SurrogateMPC:
                 now[i] = 1.0
             else:
                 T[i, i - P] = 1.0
-        self.period_rows, self.period_now, self.period_shift = rows, now, T
+        self.period_rows, self.period_now, self.period_K = rows, now, (np.eye(N) - T) @ self.M
 
     # -- the QP as one casadi Function (also what is code-generated for the PLC) --------
     def _build(self, Phi):
@@ -237,8 +236,7 @@ class SurrogateMPC:
         u_dev = u_prev - float(self.model.u_offset[0])
         free = ca.mtimes(PhiAT.T, x) + ca.DM(PhiB) * u_dev + ca.DM(self.e_off)   # torque with U_b = 0
         e0 = free - r
-        # period term: |M U_b - u_P|^2 = |K U_b - c|^2 with K = (I - T) M, c = S x + s_prev u_prev
-        K = (np.eye(self.N) - self.period_shift) @ self.M if self.period_active else np.zeros_like(self.M)
+        K = self.period_K   # period term |K U_b - c|^2 (see _period_terms)
         GtG, DtD, KtK = ca.DM(Gs_full.T @ Gs_full), ca.DM(f * f * (D.T @ D)), ca.DM(f * f * (K.T @ K))
         H = ca.blockcat([[2 * (q * GtG + rm * DtD + rp * KtK), ca.DM.zeros(nm, 1)], [ca.DM.zeros(1, nm), 2 * ws]])
         e1 = np.zeros(nm)

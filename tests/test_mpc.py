@@ -82,7 +82,7 @@ def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, mod
     assert np.max(np.abs(ys[12 * P - P // 6:] + 5.0)) < 1e-6
 
 
-def test_period_term_has_no_effect_without_a_period(small_model):
+def test_period_term_has_no_effect_without_a_period():
     """A window model without a period has no memory of last period's commands: the
     default r_period must neither fail nor change a single command."""
     data = IOData(np.clip(20 + 15 * np.sign(np.sin(np.arange(2000) * 0.37)), 0, 150),
@@ -148,13 +148,18 @@ def test_best_constant_reference():
     assert -1.0 < c < 10.0
 
 
+def mpc_with_controller_c(project_fmus) -> str:
+    """The shipped `mpc` scenario with ControllerC in the Controller slot, runnable from anywhere."""
+    return ((ROOT / "cosim" / "scenarios" / "mpc.toml").read_text()
+            .replace('"../systems/teststand.toml"', f'"{ROOT}/cosim/systems/teststand.toml"')
+            .replace('"../../build/fmus/Controller.fmu"', f'"{project_fmus}/ControllerC.fmu"'))
+
+
 def test_python_and_c_controllers_give_the_same_commands(project_fmus, tmp_path):
     """`mpc` as shipped (Controller), and with ControllerC swapped in by one line:
     the same force commands within 1e-6 N over the whole run."""
     from cosim.runner import run_scenario
-    swap = write_toml(tmp_path / "mpc_c.toml", (ROOT / "cosim" / "scenarios" / "mpc.toml").read_text()
-                      .replace('"../systems/teststand.toml"', f'"{ROOT}/cosim/systems/teststand.toml"')
-                      .replace('"../../build/fmus/Controller.fmu"', f'"{project_fmus}/ControllerC.fmu"'))
+    swap = write_toml(tmp_path / "mpc_c.toml", mpc_with_controller_c(project_fmus))
     text_py = (ROOT / "cosim" / "scenarios" / "mpc.toml").read_text().splitlines()
     text_c = swap.read_text().splitlines()
     changed = [(a, b) for a, b in zip(text_py, text_c) if a != b]
@@ -175,9 +180,7 @@ def test_period_term_removes_the_move_penalty_floor(project_fmus, tmp_path):
     penalty 30x smaller), repeating last period's command is free and the MPC keeps
     learning (0.008 N*m). Asserted: the fourth task cycle's M1 std at least halves."""
     from cosim.runner import run_scenario
-    base = ((ROOT / "cosim" / "scenarios" / "mpc.toml").read_text()
-            .replace('"../systems/teststand.toml"', f'"{ROOT}/cosim/systems/teststand.toml"')
-            .replace('"../../build/fmus/Controller.fmu"', f'"{project_fmus}/ControllerC.fmu"')
+    base = (mpc_with_controller_c(project_fmus)
             .replace("stop = 60.0", "stop = 36.0")
             .replace('"Task.M1_noise_std" = 0.05', '"Task.M1_noise_std" = 0.0')
             + '"Controller.memory_smoothing" = 0\n')
