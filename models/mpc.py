@@ -353,6 +353,27 @@ class WindowHistory:
         return self.model.state_at(np.array(self.y.memory(self.recent)), np.array(self.u.memory(self.recent)[:-1]))
 
 
+class SampleClock:
+    """The controller's sample instants t0 + k T, k = 0, 1, ...: `due(t)` is true once
+    per instant, at the first call with t at or past it. The instants are counted,
+    not summed: a sum of T's drifts by ~1e-14 s per sample and, after about 9000
+    samples, fired one fast step late and then early (blocks of 1 and 9 fast samples
+    from 91.69 s on at 10 ms / 1 ms), which destabilised the MPC."""
+
+    TOL = 1e-6   # fraction of T by which a caller's time may fall short of an instant (rounding)
+
+    def __init__(self, T: float, t0: float = 0.0):
+        if not T > 0:
+            raise ValueError(f"sample period must be > 0, got {T}")
+        self.T, self.t0, self.k = T, t0, 0   # k: index of the next instant
+
+    def due(self, t: float) -> bool:
+        if t < self.t0 + (self.k - self.TOL) * self.T:
+            return False
+        self.k = math.floor((t - self.t0) / self.T + self.TOL) + 1   # skips instants a long step passed
+        return True
+
+
 class SampledMPC:
     """The controller as it runs on the stand: called at any fast rate, it averages the
     measured torque over each sample period, decides a command at each sample instant
@@ -363,7 +384,7 @@ class SampledMPC:
         self.mpc = SurrogateMPC(model, settings)
         self.history = WindowHistory(model, settings.memory_smoothing)
         self.T = model.dt
-        self._next = t0
+        self.clock = SampleClock(model.dt, t0)
         self._sum, self._count, self._bad = 0.0, 0, False
         self._last_finite = 0.0
         self.command = 0.0
@@ -379,9 +400,8 @@ class SampledMPC:
             self._count += 1
         else:
             self._bad = True
-        if t + 1e-9 < self._next:
+        if not self.clock.due(t):
             return self.command
-        self._next += self.T * (math.floor((t - self._next) / self.T + 1e-9) + 1)
         bad = self._bad or self._count == 0 or not math.isfinite(r)
         mean = self._sum / self._count if self._count else self._last_finite
         self._sum, self._count, self._bad = 0.0, 0, False

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from conftest import ROOT, write_toml
-from models.mpc import (MpcSettings, MpcStatus, SampledMPC, SmoothedHistory, SurrogateMPC, best_constant_reference,
-                        binomial_kernel)
+from models.mpc import (MpcSettings, MpcStatus, SampleClock, SampledMPC, SmoothedHistory, SurrogateMPC,
+                        best_constant_reference, binomial_kernel)
 from models.sysid import HAVOKc, IOData, load_model
 
 MODEL = ROOT / "build" / "models" / "mpc_model.npz"
@@ -146,6 +146,51 @@ def test_best_constant_reference():
     # force range too small: the level that leaves the least variance
     c = best_constant_reference(m, 0.2, 20.0)
     assert -1.0 < c < 10.0
+
+
+@pytest.mark.parametrize("t0", [0.0, 1e4, 1e6])
+def test_sample_clock_fires_every_period_however_long_the_run(t0):
+    """A 10 ms controller stepped at 1 ms by a master (t = t0 + n h) for 200 s: it
+    decides at every 10th step and only there. A running sum of the period drifted
+    and, from 91.69 s on (from 0.46 s at t0 = 1e4 s), fired on two consecutive steps
+    (blocks of 1 and 9 fast samples), which destabilised the MPC."""
+    clock = SampleClock(0.01, t0)
+    due = [n for n in range(200_000) if clock.due(t0 + n * 1e-3)]
+    assert due == list(range(0, 200_000, 10))
+
+
+def test_sample_clock_after_a_long_step():
+    """A master step longer than the period passes instants: the next decision is at
+    the first instant after it, not a burst of the missed ones."""
+    clock = SampleClock(0.01, 0.0)
+    assert clock.due(0.0) and not clock.due(0.005)
+    assert clock.due(0.037)               # passed 0.01, 0.02, 0.03
+    assert not clock.due(0.039) and clock.due(0.04)
+    with pytest.raises(ValueError, match="sample period"):
+        SampleClock(0.0)
+
+
+@pytest.mark.parametrize("fmu", ["Controller", "ControllerC"])
+def test_controller_fmus_decide_at_every_sample_instant(project_fmus, fmu):
+    """Both controller FMUs, started at t0 = 1e4 s (where a summed clock goes wrong
+    within a second) and stepped at 1 ms: after the warm-up, solve_time changes at
+    every 10th step (a new solve: a new wall time) and nowhere else."""
+    from harness import FmuHarness
+    t0, h, n_steps = 1e4, 1e-3, 9000
+    dut = FmuHarness(project_fmus / f"{fmu}.fmu", ["M1_meas", "M1_ref"], ["solve_time", "status"],
+                     {"M1_ref": -4.0}, start=t0, stop=t0 + 10.0)
+    changed, last = [], dut.out()["solve_time"]
+    for n in range(n_steps):
+        dut.t = t0 + n * h
+        y = dut.step(h, M1_meas=-4.0 + math.sin(2 * math.pi * n * h))
+        if y["solve_time"] != last:
+            changed.append(n)
+        last = y["solve_time"]
+    dut.close()
+    solving = [n for n in range(changed[0], n_steps, 10)]    # from the first solve after the warm-up
+    assert changed[0] % 10 == 0 and changed[0] * h < 7.0
+    assert set(changed) <= set(solving) and len(changed) >= 0.95 * len(solving), \
+        sorted(set(changed) - set(solving))[:5]
 
 
 def mpc_with_controller_c(project_fmus) -> str:

@@ -34,6 +34,8 @@ static double wall_seconds(void) {
 static double wall_seconds(void) { return 0.0; }
 #endif
 
+#define SAMPLE_TOL 1e-6   /* fraction of a sample period a master's time may fall short of an instant */
+
 enum { STATUS_OK = 0, STATUS_WARMING_UP = 1, STATUS_SOLVER_FAILED = 2, STATUS_INPUT_NOT_FINITE = 3 };
 enum { MODE_INSTANTIATED, MODE_INIT, MODE_STEP, MODE_TERMINATED, MODE_ERROR };
 
@@ -52,7 +54,8 @@ typedef struct {
     double real[N_VR];
     int integer[N_VR];
     /* sampling */
-    double t_next, sum;
+    double t0, sum;          /* sample instants t0 + k*MODEL_DT, counted (a running sum drifts) */
+    long long k_next;        /* index of the next sample instant */
     int count, bad;
     double last_finite;
     /* history: y_0 .. y_k and u_0 .. u_k (u_k = command applied now) */
@@ -134,7 +137,7 @@ void fmi2FreeInstance(fmi2Component comp) {
 }
 
 static void reset_state(Instance *c, double t0) {
-    c->t_next = t0;
+    c->t0 = t0; c->k_next = 0;
     c->sum = 0.0; c->count = 0; c->bad = 0; c->last_finite = 0.0;
     c->y.n = 0; c->y.head = HISTORY - 1; c->u.n = 0; c->u.head = HISTORY - 1;
     c->u_last = 0.0;
@@ -390,8 +393,9 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean no
     y = c->real[VR_M1_meas];
     r = c->real[VR_M1_ref];
     if (isfinite(y)) { c->sum += y; c->count++; } else c->bad = 1;
-    if (t + 1e-9 < c->t_next) return fmi2OK;        /* between samples: hold the command */
-    c->t_next += MODEL_DT * (floor((t - c->t_next) / MODEL_DT + 1e-9) + 1.0);
+    /* between samples: hold the command (as models/mpc.py SampleClock, tolerance 1e-6 of a period) */
+    if (t < c->t0 + ((double)c->k_next - SAMPLE_TOL) * MODEL_DT) return fmi2OK;
+    c->k_next = (long long)floor((t - c->t0) / MODEL_DT + SAMPLE_TOL) + 1;
     bad = c->bad || c->count == 0 || !isfinite(r);
     mean = c->count ? c->sum / c->count : c->last_finite;
     c->sum = 0.0; c->count = 0; c->bad = 0;
