@@ -12,7 +12,8 @@
    The MPC also runs without sensor noise (the oracle uses no sensor), and the
    std per task cycle shows how the repetitive MPC converges from its start.
 2. The MPC with +0.5 kg payload, muscles 20 % weaker than the task controller
-   assumes, and 4x the sensor noise: stable, within limits, the same figures.
+   assumes, and 4x the sensor noise: stable, within limits, the same figures;
+   and a 180 s run (30 task cycles): the M1 std of every cycle.
 3. Solve time per controller step, median and 99th percentile: the Python
    controller (SurrogateMPC.step) and ControllerC's fmi2DoStep at its sample
    instants (ctypes call timed around the FMU, and the FMU's own solve_time).
@@ -49,16 +50,18 @@ T_FROM, T_STOP, A_CONTACT, F_CAP = 12.0, 60.0, 0.2, 150.0
 REF = -4.859            # as in cosim/scenarios/mpc.toml
 LEAD = 0.008 + 1 / (2 * np.pi * 8.0)   # the cobot's transport delay + lag time constant
 SAMPLE = 0.01           # s, the controller's sample period: F_cmd changes at most once per sample
+LONG_STOP = 180.0       # s, the long run (30 task cycles)
 
 
 RECORD = ["Task.M1", "Task.M1_meas", "Task.phase", "Cobot.F_sup", "Cobot.F_demand", "Arm.x_hand", "Arm.z_hand",
           "Task.x_hand_ref", "Task.z_hand_ref"]
 
 
-def scenario(out: Path, name: str, extra_components: str = "", connections: str = "", parameters: str = "") -> Path:
+def scenario(out: Path, name: str, extra_components: str = "", connections: str = "", parameters: str = "",
+             stop: float = T_STOP) -> Path:
     """A scenario file on the test-stand system, written next to the report (kept for reproduction)."""
     record = RECORD + (["Controller.F_cmd", "Controller.status"] if "Controller" in extra_components else [])
-    text = (f'[scenario]\nname = "{name}"\nsystem = "{SYSTEM}"\nstop = {T_STOP}\nstep = 0.001\n'
+    text = (f'[scenario]\nname = "{name}"\nsystem = "{SYSTEM}"\nstop = {stop}\nstep = 0.001\n'
             f"metrics_from = {T_FROM}\nrecord = {json.dumps(record)}\n"
             f"[components]\n{extra_components}\n[connections]\n{connections}\n[parameters]\n{parameters}\n")
     path = out / f"{name}.toml"
@@ -71,11 +74,11 @@ def m1_std(result) -> float:
     return float(np.std(r["Task.M1"][whole_cycles(r, "Task.phase")]))
 
 
-def m1_std_per_cycle(result, period: float = 6.0) -> list[float]:
+def m1_std_per_cycle(result, period: float = 6.0, t_from: float = T_FROM, t_stop: float = T_STOP) -> list[float]:
     """M1 std over each task cycle of the window: shows how the repetitive MPC converges."""
     t = result["time"]
     return [float(np.std(result["Task.M1"][(t >= c0 - 1e-9) & (t < c0 + period - 1e-9)]))
-            for c0 in np.arange(T_FROM, T_STOP - period + 1e-9, period)]
+            for c0 in np.arange(t_from, t_stop - period + 1e-9, period)]
 
 
 def run(path: Path):
@@ -89,9 +92,9 @@ MPC = ('Controller = {{ fmu = "{fmu}", step = 0.001 }}', '"Controller.M1_meas" =
        '"Cobot.F_cmd" = "Controller.F_cmd"', f'"Cobot.mode" = 1\n"Controller.M1_ref" = {REF}\n')
 
 
-def mpc_scenario(out, name, fmu="ControllerC", parameters=""):
+def mpc_scenario(out, name, fmu="ControllerC", parameters="", stop: float = T_STOP):
     comp, con, par = MPC
-    return scenario(out, name, comp.format(fmu=FMUS / f"{fmu}.fmu"), con, par + parameters)
+    return scenario(out, name, comp.format(fmu=FMUS / f"{fmu}.fmu"), con, par + parameters, stop)
 
 
 def oracle(out: Path, unsupported, max_iterations: int = 40, rel_tol: float = 0.02):
@@ -275,9 +278,17 @@ def main(argv=None) -> int:
                                           zip(*np.unique(r["Controller.status"], return_counts=True))},
                         "M1_max_abs_Nm": float(np.max(np.abs(r["Task.M1"][r["time"] >= T_FROM])))}
 
+    # a long run: the MPC must not degrade after the first minute (a summed sample clock
+    # made it decide on two consecutive 1 ms steps from 91.69 s on, and it went unstable)
+    _, long_run = run(mpc_scenario(out, "mpc_long", parameters='"Task.M1_noise_std" = 0.05\n"Task.seed" = 21\n',
+                                   stop=LONG_STOP))
+    long = {"stop_s": LONG_STOP, "M1_std_per_cycle_Nm": m1_std_per_cycle(long_run, t_stop=LONG_STOP),
+            "status_counts": {str(int(s)): int(n) for s, n in
+                              zip(*np.unique(long_run["Controller.status"], return_counts=True))}}
+
     times = timing(mpc)
     summary = {"window_s": [T_FROM, T_STOP], "reference_Nm": REF, "figures": figures, "robustness": robust,
-               "timing": times,
+               "long_run": long, "timing": times,
                "oracle": f"iterative learning control on the full co-simulation, {len(history)} iterations (until "
                          "one improves by < 2 %), force played back through the cobot (follow mode)",
                "machine": platform.node()}
@@ -296,6 +307,8 @@ def main(argv=None) -> int:
         lines.append(f"| {name} | {r['M1_std_unsupported_Nm']:.3f} | {r['M1_std_mpc_Nm']:.3f} | "
                      f"{r['reduction_percent']:.1f} % | {r['F_cmd_min_N']:.1f} .. {r['F_cmd_max_N']:.1f} | "
                      f"{r['status_counts']} |")
+    lines += ["", f"long run (ControllerC, {LONG_STOP:.0f} s), M1 std per task cycle from {T_FROM:.0f} s (N·m): "
+              + ", ".join(f"{x:.4f}" for x in long["M1_std_per_cycle_Nm"]) + f"; status counts {long['status_counts']}"]
     lines += ["", timing_line(times),
               f"MPC / oracle residual: {m / o:.2f}; oracle ILC iterations: " + ", ".join(f"{h:.4f}" for h in history)]
     (out / "report.md").write_text("# HAVOK-MPC report\n\n" + "\n".join(lines) + "\n")
