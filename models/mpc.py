@@ -4,28 +4,29 @@ identified window model (paper, Sect. 6, Fig. 5 closed-loop branch).
 The model's state is the window of measured history (models/sysid), so the
 controller needs no observer. At sample k the controller knows the window x_k
 and the command u_k it decided one sample earlier (the computation delay); it
-decides the commands from k+1 on. Over the horizon of N samples the prediction
-is linear in the blocked future commands U_b (n_moves values, each held
-N/n_moves samples):
+decides the commands from k+1 on, as corrections to a baseline plan c: with a
+periodic model, the commands one task period earlier (from the window's
+periodic memory); without a period, the command applied now, held. Over the
+horizon of N samples
 
-    y_hat = y_off + Phi (A x_k + B (u_k - u_off)) + Gamma (M U_b - u_off)
+    U = c + M dU_b,   y_hat = y_off + Phi (A x_k + B (u_k - u_off)) + Gamma (U - u_off)
 
-with Phi = [C A^j], Gamma the Toeplitz matrix of Markov parameters and M the
-blocking matrix. The QP, in z = [U_b, s]:
+with Phi = [C A^j], Gamma the Toeplitz matrix of Markov parameters, M the
+blocking matrix and dU_b the n_moves blocked corrections. The QP, in z = [dU_b, s]:
 
-    min  q_track |y_hat - r|^2 + r_move |D U_b - e1 u_prev|^2 + r_period |M U_b - u_P|^2
+    min  q_track |y_hat - r|^2 + r_move |D dU_b - e1 d_k|^2 + r_period |M dU_b|^2
          + w_slack s^2 + w_slack_l1 s
-    s.t. 0 <= U_b <= F_cap                                  (the support only pushes)
-         |D U_b - e1 u_prev| <= du_max                       (rate limit per sample)
+    s.t. 0 <= c_i + dU_b[block(i)] <= F_cap                 (the support only pushes)
+         |U jump at each block start| <= du_max              (rate limit per sample)
          y_min - s <= y_hat(block ends) <= y_max + s, s >= 0  (soft output bounds)
 
-u_P: the commands one task period earlier, read from the window's periodic
-memory. Its weight makes the MPC a repetitive controller that learns: repeating
-last period's command costs nothing, so the steady state tracks exactly where
-the limits allow, and r_period sets how fast (and how much measurement noise)
-the command changes from one period to the next. r_move penalises plain
-sample-to-sample changes; it also penalises the moves a periodic command needs,
-which leaves a residual.
+d_k = u_k - u_{k-P}, the correction applied now (0 without a period). The MPC is
+a repetitive controller that learns: repeating last period's commands costs
+nothing, so in periodic steady state the corrections vanish and the torque
+tracks exactly where the limits allow, whatever the weights; r_move (smooth
+corrections) and r_period (small corrections) set how fast it learns and how
+much measurement noise it passes. (An earlier form penalised |U - u_P| and the
+absolute moves of U: the moves a periodic command needs then left a floor.)
 
 The QP is built once as a casadi Function around the qrqp solver (dense active set,
 code-generated as self-contained C for the PLC FMU), warm-started from the
@@ -96,8 +97,9 @@ class MpcSettings:
     horizon: float = 0.5         # s, prediction horizon
     n_moves: int = 10            # free moves (blocked) over the horizon
     q_track: float = 1.0         # 1/(N*m)^2, torque tracking weight
-    r_move: float = 1e-2         # 1/N^2, weight of command changes (best under the 0.05 N*m sensor noise)
-    r_period: float = 1e-3       # 1/N^2, weight of changes against the command one period earlier
+    r_move: float = 3e-2         # 1/N^2, weight of changes of the correction (best under the 0.05 N*m
+                                 # sensor noise; a clean sensor allows 1e-5)
+    r_period: float = 1e-3       # 1/N^2, weight of the correction to last period's commands
                                  # (periodic window models; no effect on a model without a period)
     F_cap: float = 150.0         # N, upper force limit (ISO/TS 15066, upper arm)
     rate_limit: float = 2000.0   # N/s, command rate limit (the cobot's)
@@ -107,7 +109,8 @@ class MpcSettings:
     w_slack_l1: float = 1e3
     soft_points: int = 3         # horizon points where the soft output bounds are imposed
     blocking: str = "growing"    # "growing" (short moves first, longer towards the end) or "uniform"
-    memory_smoothing: int = 4    # half-width m (samples) of the binomial low-pass on the periodic memory; 0 = raw
+    memory_smoothing: int = 0    # half-width m (samples) of the binomial low-pass on the periodic memory; 0 = raw
+                                 # (> 0 leaves a floor: the baseline is then not what was applied)
 
     def check(self, dt: float) -> None:
         n = round(self.horizon / dt)
@@ -185,36 +188,40 @@ class SurrogateMPC:
         self.soft_rows = np.unique(np.round(np.linspace(N / k, N, k)).astype(int) - 1)
         self.G = Gamma @ M
         self.M = M
-        self._period_terms(model.window.period)
+        self.Gamma, self.block = Gamma, block
+        self._baseline_terms(model.window.period)
         self.e_off = float(model.y_offset[0]) - Gamma @ np.full(N, float(model.u_offset[0]))
         self._build(Phi)
         self.reset()
 
-    def _period_terms(self, P: int) -> None:
-        """The period term |M U_b - u_P|^2 as |K U_b - c|^2, c = S x + s_now u_k: u_P, the
-        horizon's commands u_{k+1+i} (i < N) one period earlier, come from the memory in
-        the state x (lag P-1-i >= 1), the command applied now (lag 0) or an earlier
-        horizon sample (P <= i: moved into K = (I - T) M). Without a period, K = 0."""
+    def _baseline_terms(self, P: int) -> None:
+        """The baseline plan c the MPC corrects (U = c + M dU_b), as c = S x + prev u_k + off:
+        with a period, the horizon's commands u_{k+1+i} one period earlier, from the memory
+        in the state x (lag P-1-i >= 1) or the command applied now (lag 0); without one,
+        the command applied now, held. Also where x holds u_{k-P}, the baseline of now."""
         N = self.N
-        rows, now, T = [], np.zeros(N), np.zeros((N, N))
-        if P == 0:   # no periodic memory: the term would pull every command to 0; leave it out
-            self.period_rows, self.period_now, self.period_K = rows, now, np.zeros_like(self.M)
+        self.periodic = P > 0
+        if not self.periodic:
+            self.base_rows, self.base_prev, self.now_index = [], np.ones(N), None
             return
+        if N > P:
+            raise ValueError(f"horizon {self.s.horizon} s ({N} samples) is longer than the model's period of {P} "
+                             "samples: the MPC corrects last period's commands and needs them over the whole horizon")
+        rows, prev = [], np.zeros(N)
         for i in range(N):
             lag = P - 1 - i
             if lag >= 1:
                 rows.append((i, self.model.window.input_index(lag)))
-            elif lag == 0:
-                now[i] = 1.0
             else:
-                T[i, i - P] = 1.0
-        self.period_rows, self.period_now, self.period_K = rows, now, (np.eye(N) - T) @ self.M
+                prev[i] = 1.0
+        self.base_rows, self.base_prev, self.now_index = rows, prev, self.model.window.input_index(P)
 
     # -- the QP as one casadi Function (also what is code-generated for the PLC) --------
     def _build(self, Phi):
         N, nm = self.N, self.n_moves
         nz = nm + 1
-        # decision variables scaled to O(1): U_b = f_scale * v (keeps qrqp's KKT well conditioned)
+        # decision variables: the blocked corrections dU_b to the baseline, scaled to O(1):
+        # dU_b = f_scale * v (keeps qrqp's KKT well conditioned)
         f = self.f_scale = float(self.s.F_cap)
         Gs_full = self.G * f
         D = np.eye(nm) - np.eye(nm, k=-1)
@@ -225,7 +232,16 @@ class SurrogateMPC:
         ns = len(self.soft_rows)
         z0, lam_x0, lam_a0 = ca.MX.sym("z0", nz), ca.MX.sym("lam_x0", nz), ca.MX.sym("lam_a0", nm + 2 * ns)
         q, rm, F_cap, du, y_lo, y_hi, ws, wl, rp = (w[i] for i in range(9))
-        # one step with the command already decided, then the horizon: Phi A x + Phi B u_prev
+        u_off = float(self.model.u_offset[0])
+        # baseline plan c (physical N) and the correction applied now, u_k - baseline of now
+        c = ca.DM(self.base_prev) * u_prev
+        if self.base_rows:
+            rows, idx = zip(*self.base_rows)
+            S = ca.DM(ca.Sparsity.triplet(N, self.model.nx, list(rows), list(idx)), 1.0)
+            c += ca.mtimes(S, x) + ca.DM(np.isin(np.arange(N), rows).astype(float)) * u_off
+        delta_now = u_prev - (x[self.now_index] + u_off) if self.periodic else 0.0 * u_prev
+        # one step with the command already decided, then the horizon with the baseline plan:
+        # Phi A x + Phi B u_prev + Gamma c
         PhiA = (Phi @ sp.csr_matrix(self.model.A)).tocsr()
         PhiA.eliminate_zeros()
         PhiA.sort_indices()
@@ -233,40 +249,47 @@ class SurrogateMPC:
         # CSR arrays of PhiA are the CSC arrays of its transpose: casadi keeps it sparse (C code too)
         PhiAT = ca.DM(ca.Sparsity(PhiA.shape[1], PhiA.shape[0], PhiA.indptr.tolist(), PhiA.indices.tolist()),
                       PhiA.data)
-        u_dev = u_prev - float(self.model.u_offset[0])
-        free = ca.mtimes(PhiAT.T, x) + ca.DM(PhiB) * u_dev + ca.DM(self.e_off)   # torque with U_b = 0
+        u_dev = u_prev - u_off
+        free = (ca.mtimes(PhiAT.T, x) + ca.DM(PhiB) * u_dev + ca.DM(self.e_off)
+                + ca.mtimes(ca.DM(self.Gamma), c))                 # torque with dU_b = 0
         e0 = free - r
-        K = self.period_K   # period term |K U_b - c|^2 (see _period_terms)
-        GtG, DtD, KtK = ca.DM(Gs_full.T @ Gs_full), ca.DM(f * f * (D.T @ D)), ca.DM(f * f * (K.T @ K))
-        H = ca.blockcat([[2 * (q * GtG + rm * DtD + rp * KtK), ca.DM.zeros(nm, 1)], [ca.DM.zeros(1, nm), 2 * ws]])
+        Mp = self.M if self.periodic else np.zeros_like(self.M)   # no period: no period term
+        GtG, DtD, MtM = ca.DM(Gs_full.T @ Gs_full), ca.DM(f * f * (D.T @ D)), ca.DM(f * f * (Mp.T @ Mp))
+        H = ca.blockcat([[2 * (q * GtG + rm * DtD + rp * MtM), ca.DM.zeros(nm, 1)], [ca.DM.zeros(1, nm), 2 * ws]])
         e1 = np.zeros(nm)
         e1[0] = 1.0
-        c = ca.DM(self.period_now) * u_prev
-        if self.period_rows:   # last period's commands, from the memory in x (deviations)
-            rows, idx = zip(*self.period_rows)
-            S = ca.DM(ca.Sparsity.triplet(self.N, self.model.nx, list(rows), list(idx)), 1.0)
-            from_memory = np.isin(np.arange(self.N), rows).astype(float)
-            c += ca.mtimes(S, x) + ca.DM(from_memory) * float(self.model.u_offset[0])
-        g_moves = (q * ca.mtimes(ca.DM(Gs_full.T), e0) - rm * f * u_prev * ca.DM(D.T @ e1)
-                   - rp * f * ca.mtimes(ca.DM(K.T), c))
+        g_moves = q * ca.mtimes(ca.DM(Gs_full.T), e0) - rm * f * delta_now * ca.DM(D.T @ e1)
         g = ca.vertcat(2 * g_moves, wl)
         Gsoft = Gs_full[self.soft_rows]
         A = ca.DM(np.block([[f * D, np.zeros((nm, 1))], [Gsoft, -np.ones((ns, 1))], [Gsoft, np.ones((ns, 1))]]))
         ys = free[self.soft_rows.tolist()]
-        lba = ca.vertcat(-du + u_prev * ca.DM(e1), -ca.inf * ca.DM.ones(ns), y_lo - ys)
-        uba = ca.vertcat(du + u_prev * ca.DM(e1), y_hi - ys, ca.inf * ca.DM.ones(ns))
-        lbx = ca.DM.zeros(nz)
-        ubx = ca.vertcat(F_cap / f * ca.DM.ones(nm), ca.inf)
+        # rate limit at the block boundaries: U jumps there by dc_j + (dU_j - dU_{j-1});
+        # within a block U moves as the baseline does (last period's commands kept the limit)
+        first = [int(np.argmax(self.block == j)) for j in range(nm)]
+        dc = ca.vertcat(c[0] - u_prev, *[c[i] - c[i - 1] for i in first[1:]])
+        lba = ca.vertcat(-du - dc, -ca.inf * ca.DM.ones(ns), y_lo - ys)
+        uba = ca.vertcat(du - dc, y_hi - ys, ca.inf * ca.DM.ones(ns))
+        # 0 <= c_i + dU_j <= F_cap at every sample i of block j
+        ends = first[1:] + [N]
+        lo = [-c[first[j]] for j in range(nm)]
+        hi = [F_cap - c[first[j]] for j in range(nm)]
+        for j in range(nm):
+            for i in range(first[j] + 1, ends[j]):
+                lo[j] = ca.fmax(lo[j], -c[i])
+                hi[j] = ca.fmin(hi[j], F_cap - c[i])
+        lbx = ca.vertcat(*lo, 0.0) / ca.DM(np.r_[np.full(nm, f), 1.0])
+        ubx = ca.vertcat(*hi, ca.inf) / ca.DM(np.r_[np.full(nm, f), 1.0])
         qp = ca.conic("mpc_qp", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
                       {"print_iter": False, "print_header": False, "print_info": False, "print_problem": False,
                        "error_on_fail": True, "max_iter": 200})
         scale = ca.DM(np.r_[np.full(nm, f), 1.0])           # z (physical) = scale * v (scaled)
         sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=z0 / scale, lam_x0=lam_x0 * scale,
                  lam_a0=lam_a0)
+        z = sol["x"] * scale
         self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0, lam_x0, lam_a0],
-                                    [sol["x"] * scale, sol["lam_x"] / scale, sol["lam_a"]],
+                                    [z, sol["lam_x"] / scale, sol["lam_a"], c[0] + z[0]],
                                     ["x", "r", "u_prev", "w", "z0", "lam_x0", "lam_a0"],
-                                    ["z", "lam_x", "lam_a"])
+                                    ["z", "lam_x", "lam_a", "u_next"])
         s = self.s
         self.du_max = s.rate_limit * self.dt             # N per sample
         self.weights = np.array([s.q_track, s.r_move, s.F_cap, self.du_max, s.y_min, s.y_max, s.w_slack,
@@ -277,14 +300,14 @@ class SurrogateMPC:
         nm = self.n_moves
         self.u_last = 0.0
         self.z, self.lam_x, self.lam_a = np.zeros(nm + 1), np.zeros(nm + 1), np.zeros(nm + 2 * len(self.soft_rows))
+        self._cold = (self.z.copy(), self.lam_x.copy(), self.lam_a.copy())
         self.status = MpcStatus.WARMING_UP
         self.solve_time = 0.0
 
     def _ramp_down(self, status: MpcStatus) -> float:
         self.status = status
         self.u_last = max(0.0, self.u_last - self.du_max)
-        self.z[:] = self.u_last
-        self.z[-1] = 0.0
+        self.z[:] = 0.0            # warm start of the next solve: no correction
         return self.u_last
 
     def step(self, x: np.ndarray | None, r: float) -> float:
@@ -296,18 +319,23 @@ class SurrogateMPC:
             return self._ramp_down(MpcStatus.INPUT_NOT_FINITE)
         t0 = time.perf_counter()
         try:
-            z, lam_x, lam_a = self.function(x, r, self.u_last, self.weights, self.z, self.lam_x, self.lam_a)
-            z = np.asarray(z).ravel()
+            z, lam_x, lam_a, u_next = self.function(x, r, self.u_last, self.weights, self.z, self.lam_x, self.lam_a)
         except RuntimeError:
-            self.solve_time = time.perf_counter() - t0
-            return self._ramp_down(MpcStatus.SOLVER_FAILED)
+            # qrqp can fail from a warm start whose active set no longer fits (the bounds move
+            # with the baseline); a cold start then solves
+            try:
+                z, lam_x, lam_a, u_next = self.function(x, r, self.u_last, self.weights, *self._cold)
+            except RuntimeError:
+                self.solve_time = time.perf_counter() - t0
+                return self._ramp_down(MpcStatus.SOLVER_FAILED)
+        z, u_next = np.asarray(z).ravel(), float(u_next)
         self.solve_time = time.perf_counter() - t0
-        if not np.all(np.isfinite(z)):
+        if not (np.all(np.isfinite(z)) and math.isfinite(u_next)):
             return self._ramp_down(MpcStatus.SOLVER_FAILED)
         self.z, self.lam_x, self.lam_a = z, np.asarray(lam_x).ravel(), np.asarray(lam_a).ravel()
         self.status = MpcStatus.OK
         du = self.du_max
-        u = min(max(float(z[0]), self.u_last - du, 0.0), self.u_last + du, self.s.F_cap)   # safety layer
+        u = min(max(u_next, self.u_last - du, 0.0), self.u_last + du, self.s.F_cap)   # safety layer
         self.u_last = u
         return u
 

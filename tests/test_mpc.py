@@ -64,7 +64,8 @@ def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, mod
     The period term (r_period) makes the MPC learn a new command over task periods
     (the error shrinks 10-30x per period here), so each level is checked after six."""
     model = small_model if model_source == "small" else load_model(MODEL)
-    mpc = SurrogateMPC(model, MpcSettings())
+    # the horizon may not exceed one period (the MPC corrects last period's commands)
+    mpc = SurrogateMPC(model, MpcSettings(horizon=0.3) if model_source == "small" else MpcSettings())
     A, B, C = model._A, model.B[:, 0], model.C[0]
     P = model.window.period
     x = np.zeros(model.nx)

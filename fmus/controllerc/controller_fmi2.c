@@ -65,6 +65,7 @@ typedef struct {
     /* MPC */
     double *x, *w_qp;
     double z[NZ], lam_x[NZ], lam_a[NA], z_out[NZ], lam_x_out[NZ], lam_a_out[NA];
+    double u_next;               /* the QP's command for the next sample: baseline + correction */
     double u_last, weights[9];   /* the QP's parameter vector w, as models/mpc.py */
     const casadi_real **arg;
     casadi_real **res;
@@ -353,8 +354,7 @@ static double ramp_down(Instance *c, int status) {
     int i;
     c->status = status;
     c->u_last = fmax(0.0, c->u_last - c->weights[3]);     /* weights[3]: the rate limit per sample */
-    for (i = 0; i < NZ - 1; i++) c->z[i] = c->u_last;
-    c->z[NZ - 1] = 0.0;
+    for (i = 0; i < NZ; i++) c->z[i] = 0.0;         /* warm start of the next solve: no correction */
     return c->u_last;
 }
 
@@ -366,19 +366,24 @@ static double mpc_decide(Instance *c, double r) {
     window_state(c);
     c->arg[0] = c->x; c->arg[1] = &r; c->arg[2] = &c->u_last; c->arg[3] = c->weights;
     c->arg[4] = c->z; c->arg[5] = c->lam_x; c->arg[6] = c->lam_a;
-    c->res[0] = c->z_out; c->res[1] = c->lam_x_out; c->res[2] = c->lam_a_out;
+    c->res[0] = c->z_out; c->res[1] = c->lam_x_out; c->res[2] = c->lam_a_out; c->res[3] = &c->u_next;
     t0 = wall_seconds();
     flag = mpc_step(c->arg, c->res, c->iw, c->w, 0);
+    if (flag) {   /* qrqp can fail from a warm start whose active set no longer fits: retry cold */
+        memset(c->z, 0, sizeof c->z); memset(c->lam_x, 0, sizeof c->lam_x); memset(c->lam_a, 0, sizeof c->lam_a);
+        flag = mpc_step(c->arg, c->res, c->iw, c->w, 0);
+    }
     c->real[VR_solve_time] = wall_seconds() - t0;
     for (i = 0; i < NZ; i++) finite = finite && isfinite(c->z_out[i]);
+    finite = finite && isfinite(c->u_next);
     if (flag || !finite) return ramp_down(c, STATUS_SOLVER_FAILED);
     memcpy(c->z, c->z_out, sizeof c->z);
     memcpy(c->lam_x, c->lam_x_out, sizeof c->lam_x);
     memcpy(c->lam_a, c->lam_a_out, sizeof c->lam_a);
     c->status = STATUS_OK;
     du = c->weights[3];
-    /* safety layer, as min(max(z0, u_last - du, 0), u_last + du, F_cap) in models/mpc.py */
-    u = fmax(fmax(c->z[0], c->u_last - du), 0.0);
+    /* safety layer, as min(max(u_next, u_last - du, 0), u_last + du, F_cap) in models/mpc.py */
+    u = fmax(fmax(c->u_next, c->u_last - du), 0.0);
     u = fmin(fmin(u, c->u_last + du), c->real[VR_F_cap]);
     c->u_last = u;
     return u;
