@@ -20,8 +20,7 @@ PORTS = (
     parameter("horizon", S.horizon, "s", "prediction horizon"),
     parameter("n_moves", S.n_moves, "", "free (blocked) command moves over the horizon"),
     parameter("q_track", S.q_track, "1", "weight of the torque tracking error, per (N.m)^2"),
-    parameter("r_move", S.r_move, "1", "weight of changes of the correction to the baseline (sample to sample, "
-              "along the horizon), per N^2"),
+    parameter("r_move", S.r_move, "1", "weight of command changes, per N^2"),
     parameter("r_period", S.r_period, "1", "weight of the correction to last task period's commands, per N^2"),
     parameter("F_cap", S.F_cap, "N", "largest force command (the cobot's cap)"),
     parameter("rate_limit", S.rate_limit, "N/s", "command rate limit"),

@@ -14,19 +14,23 @@ horizon of N samples
 with Phi = [C A^j], Gamma the Toeplitz matrix of Markov parameters, M the
 blocking matrix and dU_b the n_moves blocked corrections. The QP, in z = [dU_b, s]:
 
-    min  q_track |y_hat - r|^2 + r_move |D dU_b - e1 d_k|^2 + r_period |M dU_b|^2
+    min  q_track |y_hat - r|^2 + r_move |jumps of U at the block starts|^2 + r_period |M dU_b|^2
          + w_slack s^2 + w_slack_l1 s
     s.t. 0 <= c_i + dU_b[block(i)] <= F_cap                 (the support only pushes)
-         |U jump at each block start| <= du_max              (rate limit per sample)
+         |jumps of U at the block starts| <= du_max          (rate limit per sample)
          y_min - s <= y_hat(block ends) <= y_max + s, s >= 0  (soft output bounds)
 
-d_k = u_k - u_{k-P}, the correction applied now (0 without a period). The MPC is
-a repetitive controller that learns: repeating last period's commands costs
-nothing, so in periodic steady state the corrections vanish and the torque
-tracks exactly where the limits allow, whatever the weights; r_move (smooth
-corrections) and r_period (small corrections) set how fast it learns and how
-much measurement noise it passes. (An earlier form penalised |U - u_P| and the
-absolute moves of U: the moves a periodic command needs then left a floor.)
+The jumps are D dU_b + dc, dc the baseline's own jumps there (the first from
+u_k); within a block U moves as the baseline does, i.e. as last period's
+commands did, which kept the rate limit. The MPC is a repetitive controller
+that learns: repeating last period's commands costs no period term, and
+r_period sets how fast (and how much measurement noise) the command changes
+from one period to the next; r_move penalises sample-to-sample moves (it also
+penalises the moves a periodic command needs, a small floor). Deciding
+corrections to last period's commands, rather than a plan of blocked absolute
+commands, lets the plan follow last period's shape inside the blocks: the
+earlier form (U = M U_b, period term |M U_b - u_P|^2) could not, which left a
+floor 3-4x higher with a clean sensor. The horizon must not exceed one period.
 
 The QP is built once as a casadi Function around the qrqp solver (dense active set,
 code-generated as self-contained C for the PLC FMU), warm-started from the
@@ -97,8 +101,8 @@ class MpcSettings:
     horizon: float = 0.5         # s, prediction horizon
     n_moves: int = 10            # free moves (blocked) over the horizon
     q_track: float = 1.0         # 1/(N*m)^2, torque tracking weight
-    r_move: float = 3e-2         # 1/N^2, weight of changes of the correction (best under the 0.05 N*m
-                                 # sensor noise; a clean sensor allows 1e-5)
+    r_move: float = 3e-2         # 1/N^2, weight of command changes (best under the 0.05 N*m sensor
+                                 # noise; a clean sensor allows 0 to 1e-5)
     r_period: float = 1e-3       # 1/N^2, weight of the correction to last period's commands
                                  # (periodic window models; no effect on a model without a period)
     F_cap: float = 150.0         # N, upper force limit (ISO/TS 15066, upper arm)
@@ -110,7 +114,7 @@ class MpcSettings:
     soft_points: int = 3         # horizon points where the soft output bounds are imposed
     blocking: str = "growing"    # "growing" (short moves first, longer towards the end) or "uniform"
     memory_smoothing: int = 0    # half-width m (samples) of the binomial low-pass on the periodic memory; 0 = raw
-                                 # (> 0 leaves a floor: the baseline is then not what was applied)
+                                 # (> 0: the baseline is then not what was applied, a floor)
 
     def check(self, dt: float) -> None:
         n = round(self.horizon / dt)
@@ -198,11 +202,11 @@ class SurrogateMPC:
         """The baseline plan c the MPC corrects (U = c + M dU_b), as c = S x + prev u_k + off:
         with a period, the horizon's commands u_{k+1+i} one period earlier, from the memory
         in the state x (lag P-1-i >= 1) or the command applied now (lag 0); without one,
-        the command applied now, held. Also where x holds u_{k-P}, the baseline of now."""
+        the command applied now, held."""
         N = self.N
         self.periodic = P > 0
         if not self.periodic:
-            self.base_rows, self.base_prev, self.now_index = [], np.ones(N), None
+            self.base_rows, self.base_prev = [], np.ones(N)
             return
         if N > P:
             raise ValueError(f"horizon {self.s.horizon} s ({N} samples) is longer than the model's period of {P} "
@@ -214,7 +218,7 @@ class SurrogateMPC:
                 rows.append((i, self.model.window.input_index(lag)))
             else:
                 prev[i] = 1.0
-        self.base_rows, self.base_prev, self.now_index = rows, prev, self.model.window.input_index(P)
+        self.base_rows, self.base_prev = rows, prev
 
     # -- the QP as one casadi Function (also what is code-generated for the PLC) --------
     def _build(self, Phi):
@@ -233,13 +237,12 @@ class SurrogateMPC:
         z0, lam_x0, lam_a0 = ca.MX.sym("z0", nz), ca.MX.sym("lam_x0", nz), ca.MX.sym("lam_a0", nm + 2 * ns)
         q, rm, F_cap, du, y_lo, y_hi, ws, wl, rp = (w[i] for i in range(9))
         u_off = float(self.model.u_offset[0])
-        # baseline plan c (physical N) and the correction applied now, u_k - baseline of now
+        # baseline plan c (physical N)
         c = ca.DM(self.base_prev) * u_prev
         if self.base_rows:
             rows, idx = zip(*self.base_rows)
             S = ca.DM(ca.Sparsity.triplet(N, self.model.nx, list(rows), list(idx)), 1.0)
             c += ca.mtimes(S, x) + ca.DM(np.isin(np.arange(N), rows).astype(float)) * u_off
-        delta_now = u_prev - (x[self.now_index] + u_off) if self.periodic else 0.0 * u_prev
         # one step with the command already decided, then the horizon with the baseline plan:
         # Phi A x + Phi B u_prev + Gamma c
         PhiA = (Phi @ sp.csr_matrix(self.model.A)).tocsr()
@@ -256,17 +259,16 @@ class SurrogateMPC:
         Mp = self.M if self.periodic else np.zeros_like(self.M)   # no period: no period term
         GtG, DtD, MtM = ca.DM(Gs_full.T @ Gs_full), ca.DM(f * f * (D.T @ D)), ca.DM(f * f * (Mp.T @ Mp))
         H = ca.blockcat([[2 * (q * GtG + rm * DtD + rp * MtM), ca.DM.zeros(nm, 1)], [ca.DM.zeros(1, nm), 2 * ws]])
-        e1 = np.zeros(nm)
-        e1[0] = 1.0
-        g_moves = q * ca.mtimes(ca.DM(Gs_full.T), e0) - rm * f * delta_now * ca.DM(D.T @ e1)
+        # the plan's jumps at the block starts are dc + D dU_b, dc the baseline's own (the
+        # first from u_k); r_move |D dU_b + dc|^2 penalises them, the rate limit bounds them
+        first = [int(np.argmax(self.block == j)) for j in range(nm)]
+        dc = ca.vertcat(c[0] - u_prev, *[c[i] - c[i - 1] for i in first[1:]])
+        g_moves = q * ca.mtimes(ca.DM(Gs_full.T), e0) + rm * f * ca.mtimes(ca.DM(D.T), dc)
         g = ca.vertcat(2 * g_moves, wl)
         Gsoft = Gs_full[self.soft_rows]
         A = ca.DM(np.block([[f * D, np.zeros((nm, 1))], [Gsoft, -np.ones((ns, 1))], [Gsoft, np.ones((ns, 1))]]))
         ys = free[self.soft_rows.tolist()]
-        # rate limit at the block boundaries: U jumps there by dc_j + (dU_j - dU_{j-1});
         # within a block U moves as the baseline does (last period's commands kept the limit)
-        first = [int(np.argmax(self.block == j)) for j in range(nm)]
-        dc = ca.vertcat(c[0] - u_prev, *[c[i] - c[i - 1] for i in first[1:]])
         lba = ca.vertcat(-du - dc, -ca.inf * ca.DM.ones(ns), y_lo - ys)
         uba = ca.vertcat(du - dc, y_hi - ys, ca.inf * ca.DM.ones(ns))
         # 0 <= c_i + dU_j <= F_cap at every sample i of block j

@@ -61,8 +61,9 @@ def test_never_outside_limits_or_faster_than_the_rate(small_model, ys, rs, F_cap
 def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, model_source):
     """Plant = model, started at rest (no task motion in the window): the torque follows
     a step of the reference with zero steady-state error (solver tolerance, 1e-6 N*m).
-    The period term (r_period) makes the MPC learn a new command over task periods
-    (the error shrinks 10-30x per period here), so each level is checked after six."""
+    The MPC learns a new command over task periods (it repeats last period's commands
+    plus corrections; the error shrinks about 6x per period here), so each level is
+    checked after ten."""
     model = small_model if model_source == "small" else load_model(MODEL)
     # the horizon may not exceed one period (the MPC corrects last period's commands)
     mpc = SurrogateMPC(model, MpcSettings(horizon=0.3) if model_source == "small" else MpcSettings())
@@ -70,8 +71,8 @@ def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, mod
     P = model.window.period
     x = np.zeros(model.nx)
     u_applied, ys = 0.0, []
-    for k in range(12 * P):
-        r = -2.0 if k < 6 * P else -5.0
+    for k in range(20 * P):
+        r = -2.0 if k < 10 * P else -5.0
         y = float(C @ x) + model.y_offset[0]
         ys.append(y)
         u_next = mpc.step(x, r)                 # decided now, applied from the next sample
@@ -79,8 +80,13 @@ def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, mod
         u_applied = u_next
         assert mpc.status == MpcStatus.OK
     ys = np.array(ys)
-    assert np.max(np.abs(ys[6 * P - P // 6:6 * P] + 2.0)) < 1e-6
-    assert np.max(np.abs(ys[12 * P - P // 6:] + 5.0)) < 1e-6
+    assert np.max(np.abs(ys[9 * P:10 * P] + 2.0)) < 1e-6
+    assert np.max(np.abs(ys[19 * P:] + 5.0)) < 1e-6
+
+
+def test_horizon_longer_than_the_period_is_refused(small_model):
+    with pytest.raises(ValueError, match="horizon 0.5 s .* longer than the model's period"):
+        SurrogateMPC(small_model, MpcSettings(horizon=0.5))
 
 
 def test_period_term_has_no_effect_without_a_period():
@@ -219,25 +225,25 @@ def test_python_and_c_controllers_give_the_same_commands(project_fmus, tmp_path)
     assert s_py["metrics"]["M1_std_Nm"] < 0.1 * 6.0
 
 
-def test_period_term_removes_the_move_penalty_floor(project_fmus, tmp_path):
-    """`mpc` without sensor noise and without the memory filter (ControllerC): with the
-    plain move penalty only, the moves a periodic support needs are penalised every
-    period and a residual stays (0.020 N*m); with the period term instead (and a move
-    penalty 30x smaller), repeating last period's command is free and the MPC keeps
-    learning (0.008 N*m). Asserted: the fourth task cycle's M1 std at least halves."""
+def test_clean_sensor_mpc_learns_below_the_blocked_plan_floor(project_fmus, tmp_path):
+    """`mpc` without sensor noise (ControllerC, tuned for a clean sensor: r_move 1e-5,
+    r_period 1e-4): deciding corrections to last period's commands, the MPC learns the
+    periodic support from cycle to cycle; the sixth cycle from 12 s (42-48 s) measured
+    0.0024 N*m. The earlier form (a plan of blocked absolute commands) stopped at
+    0.0072 N*m. Asserted: below 0.0045 N*m, and no solver failure after start-up."""
     from cosim.runner import run_scenario
-    base = (mpc_with_controller_c(project_fmus)
-            .replace("stop = 60.0", "stop = 36.0")
+    text = (mpc_with_controller_c(project_fmus)
+            .replace("stop = 60.0", "stop = 48.0")
             .replace('"Task.M1_noise_std" = 0.05', '"Task.M1_noise_std" = 0.0')
-            + '"Controller.memory_smoothing" = 0\n')
-    stds = {}
-    for name, weights in (("move", '"Controller.r_move" = 0.01\n"Controller.r_period" = 0.0\n'),
-                          ("period", '"Controller.r_move" = 0.0003\n"Controller.r_period" = 0.001\n')):
-        summary, res = run_scenario(write_toml(tmp_path / f"{name}.toml", base + weights), None)
-        assert summary["complete"]
-        cycle = (res["time"] >= 30.0) & (res["time"] < 36.0)
-        stds[name] = float(np.std(res["Task.M1"][cycle]))
-    assert stds["period"] < 0.5 * stds["move"], stds
+            + '"Controller.r_move" = 1e-5\n"Controller.r_period" = 1e-4\n')
+    summary, res = run_scenario(write_toml(tmp_path / "clean.toml", text), None)
+    assert summary["complete"]
+    cycle = (res["time"] >= 42.0) & (res["time"] < 48.0)
+    assert float(np.std(res["Task.M1"][cycle])) < 0.0045
+    # with so little regularisation qrqp fails on the first ~40 solves after the warm-up
+    # (6.5 s; the command stays 0 meanwhile), never later
+    failed = res["time"][res["Controller.status"] == 2]
+    assert failed.size == 0 or failed.max() < 7.0, failed.max()
 
 
 def test_controller_c_sources(project_fmus, tmp_path):
