@@ -8,7 +8,9 @@
    the full co-simulation (start: F = clip((M1_unsupported - r)/a, 0, F_cap),
    led by the cobot's delay + lag; then F += (M1 - r)/a per iteration, played
    back through the cobot in follow mode, until an iteration improves the M1
-   std by less than 2 % (at most 40 iterations: it converges in about 25).
+   std by less than 2 % (at most 40 iterations: it converges in about 25);
+   and the same ILC started from the last cycle of the clean-sensor MPC's
+   force, repeated: the oracle is the better of the two.
    The MPC also runs without sensor noise (the oracle uses no sensor), and the
    std per task cycle shows how the repetitive MPC converges from its start.
 2. The MPC with +0.5 kg payload, muscles 20 % weaker than the task controller
@@ -97,15 +99,17 @@ def mpc_scenario(out, name, fmu="ControllerC", parameters="", stop: float = T_ST
     return scenario(out, name, comp.format(fmu=FMUS / f"{fmu}.fmu"), con, par + parameters, stop)
 
 
-def oracle(out: Path, unsupported, max_iterations: int = 40, rel_tol: float = 0.02):
+def oracle(out: Path, unsupported, F0=None, tag: str = "oracle", max_iterations: int = 40, rel_tol: float = 0.02):
+    """ILC on the full co-simulation from the force F0 (default: the feed-forward from the
+    unsupported torque); the best iteration and the M1 std of every iteration."""
     t = unsupported["time"]
     lead = lambda m: np.interp(t + LEAD, t, m)
-    F = np.clip((lead(unsupported["Task.M1"]) - REF) / A_CONTACT, 0.0, F_CAP)
+    F = np.clip((lead(unsupported["Task.M1"]) - REF) / A_CONTACT, 0.0, F_CAP) if F0 is None else F0
     history, best = [], None
     for i in range(max_iterations):
-        csv = out / f"oracle_force_{i}.csv"
+        csv = out / f"{tag}_force_{i}.csv"
         np.savetxt(csv, np.column_stack([t, F]), delimiter=",", header="time,F", comments="", fmt="%.10g")
-        path = scenario(out, f"oracle_{i}", f'Playback = {{ fmu = "{FMUS / "Playback.fmu"}", step = 0.001 }}',
+        path = scenario(out, f"{tag}_{i}", f'Playback = {{ fmu = "{FMUS / "Playback.fmu"}", step = 0.001 }}',
                         '"Cobot.F_cmd" = "Playback.y"',
                         f'"Cobot.mode" = 1\n"Playback.file" = "{csv}"\n"Playback.column" = "F"\n')
         _, res = run(path)
@@ -116,6 +120,13 @@ def oracle(out: Path, unsupported, max_iterations: int = 40, rel_tol: float = 0.
             break
         F = np.clip(F + (lead(res["Task.M1"]) - REF) / A_CONTACT, 0.0, F_CAP)
     return best, history
+
+
+def last_cycle_repeated(result, period: float = 6.0) -> np.ndarray:
+    """The commanded force of the run's last task cycle, repeated at the same phase over the run."""
+    t, F = result["time"], result["Controller.F_cmd"]
+    last = t >= t[-1] - period + 1e-9
+    return np.interp(np.mod(t, period), np.mod(t[last], period), F[last], period=period)
 
 
 def python_solve_times(n: int = 1500) -> np.ndarray:
@@ -241,17 +252,23 @@ def main(argv=None) -> int:
     # the oracle sees no sensor: the MPC without sensor noise separates noise from model error
     _, mpc_clean = run(mpc_scenario(out, "mpc_no_noise", fmu="Controller", parameters='"Task.M1_noise_std" = 0.0\n'))
     runs["MPC, no sensor noise"] = (mpc_clean, m1_std(mpc_clean))
-    # what a clean sensor allows: no memory filter, almost no plain move penalty (learning by r_period)
+    # what a clean sensor allows: almost no move penalty, a light period term (faster learning)
     _, mpc_sharp = run(mpc_scenario(out, "mpc_no_noise_sharp", fmu="Controller",
-                                    parameters='"Task.M1_noise_std" = 0.0\n"Controller.memory_smoothing" = 0\n'
-                                               '"Controller.r_move" = 0.0003\n'))
+                                    parameters='"Task.M1_noise_std" = 0.0\n"Controller.r_move" = 1e-5\n'
+                                               '"Controller.r_period" = 3e-4\n'))
     runs["MPC, no sensor noise, tuned for it"] = (mpc_sharp, m1_std(mpc_sharp))
-    orc, history = oracle(out, unsup)
+    # the oracle: ILC from the feed-forward, and from the clean-sensor MPC's last cycle (the
+    # MPC's own answer, so that the oracle is at least as good); the better of the two
+    orc_ff, history = oracle(out, unsup)
+    orc_seed, history_seed = oracle(out, unsup, F0=last_cycle_repeated(mpc_sharp), tag="oracle_seeded")
+    orc = orc_ff if m1_std(orc_ff) <= m1_std(orc_seed) else orc_seed
     runs["oracle"] = (orc, m1_std(orc))
     for name, (res, std) in runs.items():
         figures[name] = {"M1_std_Nm": std, "F_sup_max_N": float(res["Cobot.F_sup"].max()),
                          "F_sup_min_N": float(res["Cobot.F_sup"].min())}
     figures["oracle"]["ilc_iterations_M1_std_Nm"] = history
+    figures["oracle"]["ilc_from_mpc_iterations_M1_std_Nm"] = history_seed
+    figures["oracle"]["from"] = "feed-forward" if orc is orc_ff else "clean-sensor MPC's last cycle"
     for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it", "oracle"):
         figures[name]["M1_std_per_cycle_Nm"] = m1_std_per_cycle(runs[name][0])
     u, m, o = (figures[k]["M1_std_Nm"] for k in ("unsupported", "MPC", "oracle"))
@@ -289,8 +306,10 @@ def main(argv=None) -> int:
     times = timing(mpc)
     summary = {"window_s": [T_FROM, T_STOP], "reference_Nm": REF, "figures": figures, "robustness": robust,
                "long_run": long, "timing": times,
-               "oracle": f"iterative learning control on the full co-simulation, {len(history)} iterations (until "
-                         "one improves by < 2 %), force played back through the cobot (follow mode)",
+               "oracle": "iterative learning control on the full co-simulation (until an iteration improves by "
+                         "< 2 %), force played back through the cobot (follow mode), from the feed-forward "
+                         f"({len(history)} iterations) and from the clean-sensor MPC's last cycle "
+                         f"({len(history_seed)}): the better",
                "machine": platform.node()}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     lines = ["| run | M1 std (N·m) | reduction vs unsupported |", "|---|---|---|"]
@@ -310,7 +329,9 @@ def main(argv=None) -> int:
     lines += ["", f"long run (ControllerC, {LONG_STOP:.0f} s), M1 std per task cycle from {T_FROM:.0f} s (N·m): "
               + ", ".join(f"{x:.4f}" for x in long["M1_std_per_cycle_Nm"]) + f"; status counts {long['status_counts']}"]
     lines += ["", timing_line(times),
-              f"MPC / oracle residual: {m / o:.2f}; oracle ILC iterations: " + ", ".join(f"{h:.4f}" for h in history)]
+              f"MPC / oracle residual: {m / o:.2f}; oracle from {figures['oracle']['from']}; ILC iterations from the "
+              "feed-forward: " + ", ".join(f"{h:.4f}" for h in history)
+              + "; from the MPC: " + ", ".join(f"{h:.4f}" for h in history_seed)]
     (out / "report.md").write_text("# HAVOK-MPC report\n\n" + "\n".join(lines) + "\n")
     print("\n".join(lines))
     exit_process(0)

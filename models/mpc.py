@@ -30,11 +30,11 @@ penalises the moves a periodic command needs, a small floor). Deciding
 corrections to last period's commands, rather than a plan of blocked absolute
 commands, lets the plan follow last period's shape inside the blocks: the
 earlier form (U = M U_b, period term |M U_b - u_P|^2) could not, which left a
-floor 3-4x higher with a clean sensor. The horizon must not exceed one period.
+floor 2-4x higher with a clean sensor. The horizon must not exceed one period.
 
 The QP is built once as a casadi Function around the qrqp solver (dense active set,
 code-generated as self-contained C for the PLC FMU), warm-started from the
-previous solution. A safety layer clips whatever comes out to the limits and
+previous solution (see _build for the active set). A safety layer clips whatever comes out to the limits and
 the rate; if the solver fails or an input is not finite, the command ramps the
 last safe value to zero at the rate limit and `status` says why.
 """
@@ -102,7 +102,7 @@ class MpcSettings:
     n_moves: int = 10            # free moves (blocked) over the horizon
     q_track: float = 1.0         # 1/(N*m)^2, torque tracking weight
     r_move: float = 3e-2         # 1/N^2, weight of command changes (best under the 0.05 N*m sensor
-                                 # noise; a clean sensor allows 0 to 1e-5)
+                                 # noise; with a clean sensor 1e-5 and r_period 3e-4)
     r_period: float = 1e-3       # 1/N^2, weight of the correction to last period's commands
                                  # (periodic window models; no effect on a model without a period)
     F_cap: float = 150.0         # N, upper force limit (ISO/TS 15066, upper arm)
@@ -234,7 +234,7 @@ class SurrogateMPC:
         u_prev = ca.MX.sym("u_prev")                    # command applied now
         w = ca.MX.sym("w", 9)   # q_track, r_move, F_cap, du_max, y_min, y_max, w_s, w_l1, r_period
         ns = len(self.soft_rows)
-        z0, lam_x0, lam_a0 = ca.MX.sym("z0", nz), ca.MX.sym("lam_x0", nz), ca.MX.sym("lam_a0", nm + 2 * ns)
+        z0 = ca.MX.sym("z0", nz)                         # warm start: the previous solution
         q, rm, F_cap, du, y_lo, y_hi, ws, wl, rp = (w[i] for i in range(9))
         u_off = float(self.model.u_offset[0])
         # baseline plan c (physical N)
@@ -285,13 +285,16 @@ class SurrogateMPC:
                       {"print_iter": False, "print_header": False, "print_info": False, "print_problem": False,
                        "error_on_fail": True, "max_iter": 200})
         scale = ca.DM(np.r_[np.full(nm, f), 1.0])           # z (physical) = scale * v (scaled)
-        sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=z0 / scale, lam_x0=lam_x0 * scale,
-                 lam_a0=lam_a0)
+        # warm start: the previous solution, and as initial active set only the slack's bound
+        # s >= 0 (multiplier -w_l1: the soft bounds hardly ever bind). The previous multipliers
+        # as active set made rare solves take 20-70 iterations, the bounds moving with the
+        # baseline (p99 1.7 ms against 0.46 ms, on the surrogate in closed loop); an empty
+        # one costs an iteration more in every solve
+        sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=z0 / scale,
+                 lam_x0=ca.vertcat(ca.DM.zeros(nm), -wl))
         z = sol["x"] * scale
-        self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0, lam_x0, lam_a0],
-                                    [z, sol["lam_x"] / scale, sol["lam_a"], c[0] + z[0]],
-                                    ["x", "r", "u_prev", "w", "z0", "lam_x0", "lam_a0"],
-                                    ["z", "lam_x", "lam_a", "u_next"])
+        self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0], [z, c[0] + z[0]],
+                                    ["x", "r", "u_prev", "w", "z0"], ["z", "u_next"])
         s = self.s
         self.du_max = s.rate_limit * self.dt             # N per sample
         self.weights = np.array([s.q_track, s.r_move, s.F_cap, self.du_max, s.y_min, s.y_max, s.w_slack,
@@ -301,8 +304,7 @@ class SurrogateMPC:
     def reset(self) -> None:
         nm = self.n_moves
         self.u_last = 0.0
-        self.z, self.lam_x, self.lam_a = np.zeros(nm + 1), np.zeros(nm + 1), np.zeros(nm + 2 * len(self.soft_rows))
-        self._cold = (self.z.copy(), self.lam_x.copy(), self.lam_a.copy())
+        self.z = np.zeros(nm + 1)
         self.status = MpcStatus.WARMING_UP
         self.solve_time = 0.0
 
@@ -321,12 +323,12 @@ class SurrogateMPC:
             return self._ramp_down(MpcStatus.INPUT_NOT_FINITE)
         t0 = time.perf_counter()
         try:
-            z, lam_x, lam_a, u_next = self.function(x, r, self.u_last, self.weights, self.z, self.lam_x, self.lam_a)
+            z, u_next = self.function(x, r, self.u_last, self.weights, self.z)
         except RuntimeError:
-            # qrqp can fail from a warm start whose active set no longer fits (the bounds move
-            # with the baseline); a cold start then solves
+            # qrqp can fail from a warm start that no longer fits (the bounds move with the
+            # baseline); a cold start then solves
             try:
-                z, lam_x, lam_a, u_next = self.function(x, r, self.u_last, self.weights, *self._cold)
+                z, u_next = self.function(x, r, self.u_last, self.weights, np.zeros_like(self.z))
             except RuntimeError:
                 self.solve_time = time.perf_counter() - t0
                 return self._ramp_down(MpcStatus.SOLVER_FAILED)
@@ -334,7 +336,7 @@ class SurrogateMPC:
         self.solve_time = time.perf_counter() - t0
         if not (np.all(np.isfinite(z)) and math.isfinite(u_next)):
             return self._ramp_down(MpcStatus.SOLVER_FAILED)
-        self.z, self.lam_x, self.lam_a = z, np.asarray(lam_x).ravel(), np.asarray(lam_a).ravel()
+        self.z = z
         self.status = MpcStatus.OK
         du = self.du_max
         u = min(max(u_next, self.u_last - du, 0.0), self.u_last + du, self.s.F_cap)   # safety layer

@@ -227,15 +227,15 @@ def test_python_and_c_controllers_give_the_same_commands(project_fmus, tmp_path)
 
 def test_clean_sensor_mpc_learns_below_the_blocked_plan_floor(project_fmus, tmp_path):
     """`mpc` without sensor noise (ControllerC, tuned for a clean sensor: r_move 1e-5,
-    r_period 1e-4): deciding corrections to last period's commands, the MPC learns the
+    r_period 3e-4): deciding corrections to last period's commands, the MPC learns the
     periodic support from cycle to cycle; the sixth cycle from 12 s (42-48 s) measured
-    0.0024 N*m. The earlier form (a plan of blocked absolute commands) stopped at
+    0.0032 N*m. The earlier form (a plan of blocked absolute commands) stopped at
     0.0072 N*m. Asserted: below 0.0045 N*m, and no solver failure after start-up."""
     from cosim.runner import run_scenario
     text = (mpc_with_controller_c(project_fmus)
             .replace("stop = 60.0", "stop = 48.0")
             .replace('"Task.M1_noise_std" = 0.05', '"Task.M1_noise_std" = 0.0')
-            + '"Controller.r_move" = 1e-5\n"Controller.r_period" = 1e-4\n')
+            + '"Controller.r_move" = 1e-5\n"Controller.r_period" = 3e-4\n')
     summary, res = run_scenario(write_toml(tmp_path / "clean.toml", text), None)
     assert summary["complete"]
     cycle = (res["time"] >= 42.0) & (res["time"] < 48.0)

@@ -64,7 +64,7 @@ typedef struct {
     double kernel[2 * MAX_MEMORY_SMOOTHING + 1];
     /* MPC */
     double *x, *w_qp;
-    double z[NZ], lam_x[NZ], lam_a[NA], z_out[NZ], lam_x_out[NZ], lam_a_out[NA];
+    double z[NZ], z_out[NZ];     /* warm start (the previous solution) and the new one */
     double u_next;               /* the QP's command for the next sample: baseline + correction */
     double u_last, weights[9];   /* the QP's parameter vector w, as models/mpc.py */
     const casadi_real **arg;
@@ -142,7 +142,7 @@ static void reset_state(Instance *c, double t0) {
     c->sum = 0.0; c->count = 0; c->bad = 0; c->last_finite = 0.0;
     c->y.n = 0; c->y.head = HISTORY - 1; c->u.n = 0; c->u.head = HISTORY - 1;
     c->u_last = 0.0;
-    memset(c->z, 0, sizeof c->z); memset(c->lam_x, 0, sizeof c->lam_x); memset(c->lam_a, 0, sizeof c->lam_a);
+    memset(c->z, 0, sizeof c->z);
     c->status = STATUS_WARMING_UP;
     c->real[VR_F_cmd] = 0.0; c->real[VR_solve_time] = 0.0; c->integer[VR_status] = STATUS_WARMING_UP;
 }
@@ -365,12 +365,12 @@ static double mpc_decide(Instance *c, double r) {
         return ramp_down(c, STATUS_WARMING_UP);
     window_state(c);
     c->arg[0] = c->x; c->arg[1] = &r; c->arg[2] = &c->u_last; c->arg[3] = c->weights;
-    c->arg[4] = c->z; c->arg[5] = c->lam_x; c->arg[6] = c->lam_a;
-    c->res[0] = c->z_out; c->res[1] = c->lam_x_out; c->res[2] = c->lam_a_out; c->res[3] = &c->u_next;
+    c->arg[4] = c->z;
+    c->res[0] = c->z_out; c->res[1] = &c->u_next;
     t0 = wall_seconds();
     flag = mpc_step(c->arg, c->res, c->iw, c->w, 0);
-    if (flag) {   /* qrqp can fail from a warm start whose active set no longer fits: retry cold */
-        memset(c->z, 0, sizeof c->z); memset(c->lam_x, 0, sizeof c->lam_x); memset(c->lam_a, 0, sizeof c->lam_a);
+    if (flag) {   /* qrqp can fail from a warm start that no longer fits: retry cold */
+        memset(c->z, 0, sizeof c->z);
         flag = mpc_step(c->arg, c->res, c->iw, c->w, 0);
     }
     c->real[VR_solve_time] = wall_seconds() - t0;
@@ -378,8 +378,6 @@ static double mpc_decide(Instance *c, double r) {
     finite = finite && isfinite(c->u_next);
     if (flag || !finite) return ramp_down(c, STATUS_SOLVER_FAILED);
     memcpy(c->z, c->z_out, sizeof c->z);
-    memcpy(c->lam_x, c->lam_x_out, sizeof c->lam_x);
-    memcpy(c->lam_a, c->lam_a_out, sizeof c->lam_a);
     c->status = STATUS_OK;
     du = c->weights[3];
     /* safety layer, as min(max(u_next, u_last - du, 0), u_last + du, F_cap) in models/mpc.py */
