@@ -17,8 +17,9 @@
    assumes, and 4x the sensor noise: stable, within limits, the same figures;
    and a 180 s run (30 task cycles): the M1 std of every cycle.
 3. Solve time per controller step, median and 99th percentile: the Python
-   controller (SurrogateMPC.step) and ControllerC's fmi2DoStep at its sample
-   instants (ctypes call timed around the FMU, and the FMU's own solve_time).
+   controller (SurrogateMPC.step; and SampledMPC.step at its sample instants, the
+   whole work of a sample) and ControllerC's fmi2DoStep at its sample instants
+   (ctypes call timed around the FMU, and the FMU's own solve_time).
 
 Writes results/mpc_report/{summary.json, report.md, comparison.png}.
 
@@ -185,6 +186,22 @@ def c_step_times(mpc_result) -> tuple[np.ndarray, np.ndarray]:
     return np.array(wall), np.array(internal)
 
 
+def python_step_times(mpc_result) -> np.ndarray:
+    """SampledMPC.step (the Python Controller's work: block mean, history, window state,
+    solve) at its sample instants, fed the torque of an MPC run, as c_step_times."""
+    from models.mpc import SampledMPC
+    ctrl = SampledMPC(load_model(MODEL), MpcSettings())
+    wall = []
+    m1 = mpc_result["Task.M1_meas"]
+    for k in range(len(m1) - 1):
+        t0 = time.perf_counter_ns()
+        ctrl.step(k * 0.001, float(m1[k]), REF)
+        dt_ns = time.perf_counter_ns() - t0
+        if k % 10 == 0 and k * 0.001 > 7.0:      # sample instants once the window is full
+            wall.append(dt_ns * 1e-9)
+    return np.array(wall)
+
+
 def stats(x: np.ndarray) -> dict:
     return {"median_us": float(np.median(x) * 1e6), "p99_us": float(np.percentile(x, 99) * 1e6),
             "max_us": float(np.max(x) * 1e6), "samples": int(len(x))}
@@ -213,18 +230,20 @@ def plot(path: Path, runs: dict) -> None:
 def timing(mpc_result) -> dict:
     model = load_model(MODEL)
     t_py = python_solve_times()
+    t_py_step = python_step_times(mpc_result)
     wall_c, internal_c = c_step_times(mpc_result)
     return {"horizon_s": 0.5, "horizon_steps": 50, "n_moves": 10, "model_states": model.nx,
             "model_rank": model.meta.get("rank"), "model_period_samples": model.meta.get("period_samples"),
-            "python_SurrogateMPC_step": stats(t_py), "ControllerC_fmi2DoStep": stats(wall_c),
-            "ControllerC_internal_solve_time": stats(internal_c)}
+            "python_SurrogateMPC_step": stats(t_py), "python_SampledMPC_step": stats(t_py_step),
+            "ControllerC_fmi2DoStep": stats(wall_c), "ControllerC_internal_solve_time": stats(internal_c)}
 
 
 def timing_line(timing: dict) -> str:
-    py, c, ci = (timing[k] for k in ("python_SurrogateMPC_step", "ControllerC_fmi2DoStep",
-                                     "ControllerC_internal_solve_time"))
+    py, ps, c, ci = (timing[k] for k in ("python_SurrogateMPC_step", "python_SampledMPC_step",
+                                         "ControllerC_fmi2DoStep", "ControllerC_internal_solve_time"))
     return (f"solve time per step (horizon 0.5 s = 50 steps, 10 moves, {timing['model_states']}-state surrogate): "
-            f"Python median {py['median_us']:.0f} us, p99 {py['p99_us']:.0f} us; ControllerC fmi2DoStep median "
+            f"Python median {py['median_us']:.0f} us, p99 {py['p99_us']:.0f} us (whole sample step with history "
+            f"and window state: median {ps['median_us']:.0f} us, p99 {ps['p99_us']:.0f} us); ControllerC fmi2DoStep median "
             f"{c['median_us']:.1f} us, p99 {c['p99_us']:.1f} us (internal solve median {ci['median_us']:.1f} us, "
             f"p99 {ci['p99_us']:.1f} us)")
 

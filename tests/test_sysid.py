@@ -233,3 +233,18 @@ def test_lqr_closed_loop_stable_and_attenuates(project_fmus):
     r_lqr = s_lqr["metrics"]["hand_x_rms_deviation_from_start_m"]
     assert r_lqr <= 0.2 * r_free, (r_free, r_lqr)
     assert abs(free["Arm.x_hand"][0] - lqr["Arm.x_hand"][0]) < 1e-12
+
+
+@pytest.mark.parametrize("window", [dict(q=5, p=4, ny=2, nu=3), dict(q=5, p=4, ny=2, nu=3, period=7),
+                                    dict(q=1, p=0, ny=1, nu=1, period=3), dict(q=50, p=50, ny=1, nu=1, period=600)])
+def test_newest_state_by_slicing_equals_the_batch_states(window):
+    """Window.state (one state per controller sample, by slicing) is exactly the last
+    column of Window.states (the batch construction used for identification)."""
+    from models.sysid.model import Window
+    w = Window(**window)
+    rng = np.random.default_rng(4)
+    n = w.first + 1 + 13
+    y, u = rng.normal(size=(n, w.ny)), rng.normal(size=(n, w.nu))
+    assert np.array_equal(w.state(y, u), w.states(y, u, np.array([n - 1]))[:, 0])
+    with pytest.raises(ValueError, match="need"):
+        w.state(y[:w.first], u[:w.first])

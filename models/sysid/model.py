@@ -69,6 +69,23 @@ class Window:
         blocks += [y[ks - j].T for j in range(P)] + [u[ks - j].T for j in range(1, P + 1)]
         return np.vstack(blocks)
 
+    def state(self, y: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The state at the newest sample k = len(y) - 1: `states(y, u, [k])[:, 0]` by slicing,
+        not per-lag indexing (a controller builds one state per sample: 10 us, not 1 ms)."""
+        k, P = len(y) - 1, self.period
+        if k < self.first:
+            raise ValueError(f"need {self.first + 1} samples, got {len(y)}")
+
+        def newest_first(x, lo, hi):   # x[hi-1], x[hi-2], .. x[lo], flattened lag-major
+            return x[lo:hi][::-1].ravel()
+
+        ys, us = newest_first(y, k - self.q + 1, k + 1), newest_first(u, k - self.p, k)
+        if P == 0:
+            return np.concatenate([ys, us])
+        return np.concatenate([ys - newest_first(y, k - self.q + 1 - P, k + 1 - P),
+                               us - newest_first(u, k - self.p - P, k - P),
+                               newest_first(y, k - P + 1, k + 1), newest_first(u, k - P, k)])
+
     def to_json(self) -> dict:
         return asdict(self)
 
@@ -236,7 +253,7 @@ class WindowModel(LinearModel):
         if n < self.window.first + 1 or len(u) != n:
             raise ValueError(f"need {self.window.first + 1} samples of y and {self.window.first} of u "
                              f"before now, got {len(y)} and {len(u) - 1}")
-        return self.window.states(y, u, np.array([n - 1]))[:, 0]
+        return self.window.state(y, u)
 
 
 def load_model(path: str | Path) -> LinearModel:
