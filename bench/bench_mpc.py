@@ -54,6 +54,7 @@ REF = -4.859            # as in cosim/scenarios/mpc.toml
 LEAD = 0.008 + 1 / (2 * np.pi * 8.0)   # the cobot's transport delay + lag time constant
 SAMPLE = 0.01           # s, the controller's sample period: F_cmd changes at most once per sample
 LONG_STOP = 180.0       # s, the long run (30 task cycles)
+NOISE = '"Task.M1_noise_std" = 0.05\n"Task.seed" = 21\n'   # the sensor of `mpc`
 
 
 RECORD = ["Task.M1", "Task.M1_meas", "Task.phase", "Cobot.F_sup", "Cobot.F_demand", "Arm.x_hand", "Arm.z_hand",
@@ -84,6 +85,10 @@ def m1_std_per_cycle(result, period: float = 6.0, t_from: float = T_FROM, t_stop
             for c0 in np.arange(t_from, t_stop - period + 1e-9, period)]
 
 
+def status_counts(result) -> dict[str, int]:
+    return {str(int(s)): int(n) for s, n in zip(*np.unique(result["Controller.status"], return_counts=True))}
+
+
 def run(path: Path):
     summary, result = run_scenario(path, None, plots=False)
     if not summary["complete"]:
@@ -106,7 +111,7 @@ def oracle(out: Path, unsupported, F0=None, tag: str = "oracle", max_iterations:
     t = unsupported["time"]
     lead = lambda m: np.interp(t + LEAD, t, m)
     F = np.clip((lead(unsupported["Task.M1"]) - REF) / A_CONTACT, 0.0, F_CAP) if F0 is None else F0
-    history, best = [], None
+    history = []
     for i in range(max_iterations):
         csv = out / f"{tag}_force_{i}.csv"
         np.savetxt(csv, np.column_stack([t, F]), delimiter=",", header="time,F", comments="", fmt="%.10g")
@@ -115,7 +120,7 @@ def oracle(out: Path, unsupported, F0=None, tag: str = "oracle", max_iterations:
                         f'"Cobot.mode" = 1\n"Playback.file" = "{csv}"\n"Playback.column" = "F"\n')
         _, res = run(path)
         history.append(m1_std(res))
-        if best is None or history[-1] < m1_std(best):
+        if len(history) == 1 or history[-1] < min(history[:-1]):
             best = res
         if len(history) > 1 and history[-1] > (1.0 - rel_tol) * history[-2]:
             break
@@ -258,7 +263,7 @@ def main(argv=None) -> int:
     print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cpus, Python {platform.python_version()}")
     if args.timing_only:
         _, mpc = run(mpc_scenario(out, "mpc_timing", fmu="Controller",
-                                  parameters='"Task.M1_noise_std" = 0.05\n"Task.seed" = 21\n'))
+                                  parameters=NOISE))
         print(timing_line(timing(mpc)))
         exit_process(0)
     runs, figures = {}, {}
@@ -266,7 +271,7 @@ def main(argv=None) -> int:
     runs["unsupported"] = (unsup, m1_std(unsup))
     _, free = run(scenario(out, "free", parameters='"Cobot.mode" = 2\n"Cobot.profile_gain" = 30.0\n'))
     runs["profile playback"] = (free, m1_std(free))
-    s_mpc, mpc = run(mpc_scenario(out, "mpc", fmu="Controller", parameters='"Task.M1_noise_std" = 0.05\n"Task.seed" = 21\n'))
+    s_mpc, mpc = run(mpc_scenario(out, "mpc", fmu="Controller", parameters=NOISE))
     runs["MPC"] = (mpc, m1_std(mpc))
     # the oracle sees no sensor: the MPC without sensor noise separates noise from model error
     _, mpc_clean = run(mpc_scenario(out, "mpc_no_noise", fmu="Controller", parameters='"Task.M1_noise_std" = 0.0\n'))
@@ -280,7 +285,7 @@ def main(argv=None) -> int:
     # MPC's own answer, so that the oracle is at least as good); the better of the two
     orc_ff, history = oracle(out, unsup)
     orc_seed, history_seed = oracle(out, unsup, F0=last_cycle_repeated(mpc_sharp), tag="oracle_seeded")
-    orc = orc_ff if m1_std(orc_ff) <= m1_std(orc_seed) else orc_seed
+    orc = orc_ff if min(history) <= min(history_seed) else orc_seed
     runs["oracle"] = (orc, m1_std(orc))
     for name, (res, std) in runs.items():
         figures[name] = {"M1_std_Nm": std, "F_sup_max_N": float(res["Cobot.F_sup"].max()),
@@ -310,17 +315,14 @@ def main(argv=None) -> int:
                         "reduction_percent": 100 * (1 - m1_std(r) / m1_std(u_res)),
                         "F_cmd_min_N": float(F.min()), "F_cmd_max_N": float(F.max()),
                         "F_cmd_max_rate_N_per_s": float(np.max(np.abs(np.diff(F))) / SAMPLE),
-                        "status_counts": {str(int(s)): int(n) for s, n in
-                                          zip(*np.unique(r["Controller.status"], return_counts=True))},
+                        "status_counts": status_counts(r),
                         "M1_max_abs_Nm": float(np.max(np.abs(r["Task.M1"][r["time"] >= T_FROM])))}
 
     # a long run: the MPC must not degrade after the first minute (a summed sample clock
     # made it decide on two consecutive 1 ms steps from 91.69 s on, and it went unstable)
-    _, long_run = run(mpc_scenario(out, "mpc_long", parameters='"Task.M1_noise_std" = 0.05\n"Task.seed" = 21\n',
-                                   stop=LONG_STOP))
+    _, long_run = run(mpc_scenario(out, "mpc_long", parameters=NOISE, stop=LONG_STOP))
     long = {"stop_s": LONG_STOP, "M1_std_per_cycle_Nm": m1_std_per_cycle(long_run, t_stop=LONG_STOP),
-            "status_counts": {str(int(s)): int(n) for s, n in
-                              zip(*np.unique(long_run["Controller.status"], return_counts=True))}}
+            "status_counts": status_counts(long_run)}
 
     times = timing(mpc)
     summary = {"window_s": [T_FROM, T_STOP], "reference_Nm": REF, "figures": figures, "robustness": robust,

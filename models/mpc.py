@@ -279,12 +279,11 @@ class SurrogateMPC:
             for i in range(first[j] + 1, ends[j]):
                 lo[j] = ca.fmax(lo[j], -c[i])
                 hi[j] = ca.fmin(hi[j], F_cap - c[i])
-        lbx = ca.vertcat(*lo, 0.0) / ca.DM(np.r_[np.full(nm, f), 1.0])
-        ubx = ca.vertcat(*hi, ca.inf) / ca.DM(np.r_[np.full(nm, f), 1.0])
+        scale = ca.DM(np.r_[np.full(nm, f), 1.0])           # z (physical) = scale * v (scaled)
+        lbx, ubx = ca.vertcat(*lo, 0.0) / scale, ca.vertcat(*hi, ca.inf) / scale
         qp = ca.conic("mpc_qp", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
                       {"print_iter": False, "print_header": False, "print_info": False, "print_problem": False,
                        "error_on_fail": True, "max_iter": 200})
-        scale = ca.DM(np.r_[np.full(nm, f), 1.0])           # z (physical) = scale * v (scaled)
         # warm start: the previous solution, and as initial active set only the slack's bound
         # s >= 0 (multiplier -w_l1: the soft bounds hardly ever bind). The previous multipliers
         # as active set made rare solves take 20-70 iterations, the bounds moving with the
@@ -415,7 +414,6 @@ class SampledMPC:
     def __init__(self, model: WindowModel, settings: MpcSettings = MpcSettings(), t0: float = 0.0):
         self.mpc = SurrogateMPC(model, settings)
         self.history = WindowHistory(model, settings.memory_smoothing)
-        self.T = model.dt
         self.clock = SampleClock(model.dt, t0)
         self._sum, self._count, self._bad = 0.0, 0, False
         self._last_finite = 0.0
