@@ -6,6 +6,14 @@ the `models` package and of `fmus/fmu_base.py`, and the requirements.txt that
 `pythonfmu deploy` installs into the host interpreter. A build fails if fmpy's
 validation finds any problem.
 
+A pythonfmu FMU runs inside the host's Python, and Python imports a module
+name once per process: two FMUs that ship a package called `models` (ours of
+another version, or anyone's) would silently share the first one loaded. So
+the project files are staged as the package `exocosim_<digest of their
+contents>` and each adapter as `<script>_<digest>`, its imports rewritten to
+that package: FMUs built from the same sources share one copy, FMUs built
+from different sources never mix.
+
 The controllers need a surrogate model: after the plant FMUs, the `sysid`
 scenario is run with them and HAVOKc identifies the default model
 (build/models/mpc_model.npz), which the Controller FMU bundles and the
@@ -16,6 +24,8 @@ C-source ControllerC compiles in.
 from __future__ import annotations
 
 import argparse
+import hashlib
+import re
 import shutil
 import sys
 import tempfile
@@ -44,26 +54,56 @@ MODEL_IDENTIFY = ["--input", "Cobot.F_demand", "--output", "Task.M1_meas", "--me
                   "--delays", "50", "--period", "6"]
 
 
-def _stage(tmp: Path) -> list[Path]:
-    """The project files every FMU carries, as packages under their own names."""
+def stage_project(tmp: Path, models: Path = ROOT / "models") -> list[Path]:
+    """The project files every FMU carries, as the package exocosim_<digest> (see the module
+    docstring); `models` is the models package to stage (tests build variants)."""
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    shutil.copytree(ROOT / "models", tmp / "models", ignore=ignore)
-    (tmp / "fmus").mkdir()
-    shutil.copy2(ROOT / "fmus" / "fmu_base.py", tmp / "fmus")
-    (tmp / "fmus" / "__init__.py").write_text('"""FMU adapter support."""\n')
+    tmp_pkg = tmp / "exocosim_staging"
+    shutil.copytree(models, tmp_pkg / "models", ignore=ignore)
+    (tmp_pkg / "fmus").mkdir()
+    shutil.copy2(ROOT / "fmus" / "fmu_base.py", tmp_pkg / "fmus")
+    (tmp_pkg / "fmus" / "__init__.py").write_text('"""FMU adapter support."""\n')
+    (tmp_pkg / "__init__.py").write_text('"""The exocosim project files of this FMU (staged by build_fmus.py)."""\n')
+    package = tmp / f"exocosim_{_digest(tmp_pkg)}"
+    tmp_pkg.rename(package)
     shutil.copy2(ROOT / "fmus" / "fmu_requirements.txt", tmp / "requirements.txt")
-    return [tmp / "models", tmp / "fmus", tmp / "requirements.txt"]
+    return [package, tmp / "requirements.txt"]
+
+
+def _digest(folder: Path) -> str:
+    """12 hex digits of the SHA-256 of every file's relative path and contents."""
+    h = hashlib.sha256()
+    for f in sorted(p for p in folder.rglob("*") if p.is_file()):
+        h.update(f.relative_to(folder).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
+
+
+_PROJECT_IMPORT = re.compile(r"^(\s*)from (models|fmus)([.\s])", re.MULTILINE)
+_BARE_IMPORT = re.compile(r"^\s*import (models|fmus)\b", re.MULTILINE)
+
+
+def stage_adapter(script: Path, package: Path, tmp: Path) -> Path:
+    """The adapter script as module <stem>_<digest>, importing from the staged package."""
+    text = script.read_text()
+    if _BARE_IMPORT.search(text):
+        raise ValueError(f"{script}: write `from models... import ...`, not `import models...`: "
+                         "build_fmus.py rewrites `from` imports to the FMU's own package")
+    text = _PROJECT_IMPORT.sub(rf"\1from {package.name}.\2\3", text)
+    digest = hashlib.sha256((package.name + text).encode()).hexdigest()[:8]
+    staged = tmp / f"{script.stem}_{digest}.py"   # beside the package: the builder imports it from there
+    staged.write_text(text)
+    return staged
 
 
 def build_python_fmu(script: Path, out: Path, project_files: list[Path]) -> Path:
     from pythonfmu.builder import FmuBuilder
-    return FmuBuilder.build_FMU(script, dest=out, project_files=project_files)
+    staged = stage_adapter(script, project_files[0], project_files[0].parent)
+    return FmuBuilder.build_FMU(staged, dest=out, project_files=project_files)
 
 
 def identify_default_model(fmu_dir: Path) -> Path:
     """The controllers' surrogate: identified from a run of `sysid` on the FMUs of fmu_dir
     (the existing model is reused if it is newer than every FMU it was made with)."""
-    """Run `sysid` with the FMUs in fmu_dir and identify the controllers' surrogate."""
     import subprocess
     MODEL_DIR.mkdir(parents=True, exist_ok=True)
     model = MODEL_DIR / "mpc_model.npz"
@@ -143,7 +183,7 @@ def main(argv=None) -> int:
     built = []
     names = args.names or known
     with tempfile.TemporaryDirectory(prefix="exocosim_stage_") as tmp:
-        project_files = _stage(Path(tmp))
+        project_files = stage_project(Path(tmp))
         model = None
         for name in names:
             extra = []

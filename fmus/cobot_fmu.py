@@ -1,6 +1,4 @@
 """Cobot FMU: the collaborative robot pushing on the upper arm (models.cobot)."""
-from pathlib import Path
-
 from fmus.fmu_base import PortSlave, input_port, output, parameter
 from models.cobot import Cobot as CobotModel
 from models.cobot import CobotMode, CobotOutputs, ForceController
@@ -42,7 +40,7 @@ class Cobot(PortSlave):
         v, i = self.values, self.idx
         path = v[i.profile_file]
         # the shipped profile is read from this FMU's own resources, as FMI requires
-        shipped = Path(self.resources) / "models" / "data" / SYNTHETIC_CSV.name
+        shipped = self.resource("models", "data", SYNTHETIC_CSV.name)
         profile = SupportProfile.from_csv(path or shipped)
         if not v[i.profile_period] > 0:
             raise ValueError(f"profile_period must be > 0 s, got {v[i.profile_period]}")

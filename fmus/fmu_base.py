@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import traceback
 from dataclasses import dataclass
+from pathlib import Path
 from types import SimpleNamespace
 from typing import ClassVar, Sequence
 from xml.etree.ElementTree import Element, SubElement
@@ -55,6 +56,10 @@ UNITS: dict[str, dict[str, int]] = {
 }
 
 _TYPES = {bool: Boolean, int: Integer, float: Real, str: String}
+
+# The package the project files were staged as inside an FMU ("exocosim_<digest>",
+# see build_fmus.py), "" when the adapters run from the repository.
+PACKAGE = __name__.rpartition(".fmus.")[0]
 
 
 @dataclass(frozen=True)
@@ -127,6 +132,11 @@ class PortSlave(Fmi2Slave):
             self.register_variable(_TYPES[port.pytype](
                 port.name, causality=causality, variability=variability, description=port.description,
                 start=start, getter=(lambda i=i: self.values[i]), setter=(lambda v, i=i: self._set(i, v))))
+
+    def resource(self, *parts: str) -> Path:
+        """A project file in this FMU's own resources folder. Not the path of the imported
+        module: that may be the identical copy of another FMU, which can be freed first."""
+        return Path(self.resources, PACKAGE, *parts)
 
     # -- value access -----------------------------------------------------------
     def value(self, name: str):

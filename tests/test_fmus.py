@@ -56,3 +56,48 @@ def test_interface_doc_is_current(project_fmus):
     section = text.split(build_fmus.BEGIN, 1)[1].split(build_fmus.END, 1)[0]
     expected = build_fmus.port_tables([project_fmus / f"{n}.fmu" for n in [*build_fmus.PYTHON_FMUS, *sorted(build_fmus.C_FMUS)]])
     assert section.strip() == expected.strip(), "run: python build_fmus.py --interface-doc"
+
+
+ENERGY_SHIFT = '''
+
+# test variant: every energy output 1000 J higher
+_outputs = ExudynArm._compute_outputs
+ExudynArm._compute_outputs = lambda self: _outputs(self)._replace(energy=_outputs(self).energy + 1000.0)
+'''
+
+
+def test_fmus_built_from_different_sources_do_not_share_code(project_fmus, tmp_path):
+    """pythonfmu FMUs run in the host's interpreter, which imports a module name once: an Arm
+    FMU built from other sources must still run its own code beside ours (the project's
+    `models` package, also imported by these tests, and the shipped Task and Arm FMUs)."""
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    import build_fmus
+    from harness import FmuHarness
+
+    variant = tmp_path / "models"
+    shutil.copytree(build_fmus.ROOT / "models", variant, ignore=shutil.ignore_patterns("__pycache__"))
+    with open(variant / "arm_exudyn.py", "a") as f:
+        f.write(ENERGY_SHIFT)
+    with tempfile.TemporaryDirectory() as stage:
+        fmu = build_fmus.build_python_fmu(build_fmus.PYTHON_FMUS["Arm"], tmp_path / "fmus",
+                                          build_fmus.stage_project(Path(stage), models=variant))
+    with zipfile.ZipFile(fmu) as z, zipfile.ZipFile(project_fmus / "Arm.fmu") as z0:
+        modules = [zz.read("resources/slavemodule.txt").decode() for zz in (z, z0)]
+    assert modules[0] != modules[1] and all(m.startswith("arm_fmu_") for m in modules)
+
+    arm_ports = (["M1", "M2"], ["phi1", "energy"])
+    harnesses = [FmuHarness(project_fmus / "Task.fmu", ["phi1"], ["M1"], name="task"),
+                 FmuHarness(project_fmus / "Arm.fmu", *arm_ports, name="arm"),
+                 FmuHarness(fmu, *arm_ports, name="arm_variant"),
+                 FmuHarness(project_fmus / "Arm.fmu", *arm_ports, name="arm_again")]
+    try:
+        _, ours, theirs, again = [h.step(1e-3, M1=0.5, M2=0.1) for h in harnesses]
+    finally:
+        for h in harnesses:
+            h.close()
+    assert theirs["phi1"] == ours["phi1"] == again["phi1"] != 0.0      # same physics ...
+    assert theirs["energy"] - ours["energy"] == pytest.approx(1000.0, abs=1e-9)   # ... its own code
+    assert again["energy"] == ours["energy"]
