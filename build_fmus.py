@@ -63,7 +63,7 @@ def stage_project(tmp: Path, models: Path = ROOT / "models") -> list[Path]:
     (tmp_pkg / "fmus").mkdir()
     shutil.copy2(ROOT / "fmus" / "fmu_base.py", tmp_pkg / "fmus")
     (tmp_pkg / "fmus" / "__init__.py").write_text('"""FMU adapter support."""\n')
-    (tmp_pkg / "__init__.py").write_text('"""The exocosim project files of this FMU (staged by build_fmus.py)."""\n')
+    shutil.copy2(ROOT / "fmus" / "package_init.py", tmp_pkg / "__init__.py")
     package = tmp / f"exocosim_{_digest(tmp_pkg)}"
     tmp_pkg.rename(package)
     shutil.copy2(ROOT / "fmus" / "fmu_requirements.txt", tmp / "requirements.txt")
@@ -88,7 +88,14 @@ def stage_adapter(script: Path, package: Path, tmp: Path) -> Path:
     if _BARE_IMPORT.search(text):
         raise ValueError(f"{script}: write `from models... import ...`, not `import models...`: "
                          "build_fmus.py rewrites `from` imports to the FMU's own package")
+    first = _PROJECT_IMPORT.search(text)
+    if first is None:
+        raise ValueError(f"{script}: imports nothing from models or fmus; not an adapter")
     text = _PROJECT_IMPORT.sub(rf"\1from {package.name}.\2\3", text)
+    # before the first project import: this FMU's copy of the package first (fmus/package_init.py)
+    bootstrap = (f"import os as _os  # added by build_fmus.py\nimport {package.name} as _project\n"
+                 f"_project.prefer(_os.path.dirname(_os.path.abspath(__file__)))\n")
+    text = text[:first.start()] + bootstrap + text[first.start():]
     digest = hashlib.sha256((package.name + text).encode()).hexdigest()[:8]
     staged = tmp / f"{script.stem}_{digest}.py"   # beside the package: the builder imports it from there
     staged.write_text(text)

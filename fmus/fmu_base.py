@@ -20,6 +20,7 @@ takes care of what pythonfmu 0.7 leaves out or does slowly:
 from __future__ import annotations
 
 import math
+import sys
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
@@ -110,6 +111,8 @@ class PortSlave(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        if PACKAGE:   # this instance's copy of the project package first (fmus/package_init.py)
+            sys.modules[PACKAGE].prefer(self.resources)
         self.values: list = [p.start for p in self.ports]
         self.idx = SimpleNamespace(**{p.name: i for i, p in enumerate(self.ports)})
         self._fixed = {i for i, p in enumerate(self.ports) if p.causality == "parameter" and not p.tunable}

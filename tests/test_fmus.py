@@ -101,3 +101,28 @@ def test_fmus_built_from_different_sources_do_not_share_code(project_fmus, tmp_p
     assert theirs["phi1"] == ours["phi1"] == again["phi1"] != 0.0      # same physics ...
     assert theirs["energy"] - ours["energy"] == pytest.approx(1000.0, abs=1e-9)   # ... its own code
     assert again["energy"] == ours["energy"]
+
+
+SIMULATE_ONE_AFTER_ANOTHER = '''
+import sys
+from fmpy import simulate_fmu
+for name in sys.argv[2:]:
+    simulate_fmu(f"{sys.argv[1]}/{name}.fmu", stop_time=0.2, step_size=0.001)
+    print(name, "ok", flush=True)
+'''
+
+
+def test_fmus_run_after_the_fmu_that_provided_the_shared_package_is_deleted(project_fmus, tmp_path):
+    """fmpy's simulate_fmu deletes an FMU's folder when it is done; the project package our
+    FMUs share was imported from the first one's folder, and later FMUs import further
+    modules from it (a fresh interpreter: which modules are loaded must not depend on the
+    tests run before)."""
+    import subprocess
+    import sys
+    order = ["Lqr", "Arm", "Excitation", "Task", "Arm", "Controller"]
+    script = tmp_path / "one_after_another.py"
+    script.write_text(SIMULATE_ONE_AFTER_ANOTHER)
+    run = subprocess.run([sys.executable, str(script), str(project_fmus), *order], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout + run.stderr[-2000:]
+    assert run.stdout.split() == [w for name in order for w in (name, "ok")]

@@ -201,6 +201,21 @@ def test_cli_refuses_nonuniform_sampling_and_unknown_columns(tmp_path):
     assert p.returncode == 2 and "no column 'F'" in p.stderr
 
 
+def test_csv_comment_lines_are_skipped_and_bad_files_named(tmp_path):
+    """A recorded signal often starts with comments (the shipped support profile does)."""
+    from models.sysid.data import DataError, read_columns
+    f = tmp_path / "rec.csv"
+    f.write_text("# recorded on the stand\n#  units: s, N\n\ntime,F\n0.0,1.5\n# pause\n0.1,2.5\n")
+    names, table = read_columns(f)
+    assert names == ["time", "F"] and table.tolist() == [[0.0, 1.5], [0.1, 2.5]]
+    (tmp_path / "empty.csv").write_text("# nothing\n")
+    with pytest.raises(DataError, match=r"empty\.csv: no header line"):
+        read_columns(tmp_path / "empty.csv")
+    (tmp_path / "text.csv").write_text("time,F\n0.0,high\n")
+    with pytest.raises(DataError, match=r"text\.csv: not a numeric CSV table"):
+        read_columns(tmp_path / "text.csv")
+
+
 @pytest.fixture(scope="module")
 def sysid_runs(project_fmus, tmp_path_factory):
     from cosim.runner import run_scenario
