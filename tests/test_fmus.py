@@ -105,10 +105,13 @@ def test_fmus_built_from_different_sources_do_not_share_code(project_fmus, tmp_p
 
 SIMULATE_ONE_AFTER_ANOTHER = '''
 import sys
+# as for a user who has the FMUs but not this repository: no editable install to fall back on
+sys.meta_path = [f for f in sys.meta_path if "editable" not in repr(f).lower()]
 from fmpy import simulate_fmu
 for name in sys.argv[2:]:
     simulate_fmu(f"{sys.argv[1]}/{name}.fmu", stop_time=0.2, step_size=0.001)
     print(name, "ok", flush=True)
+assert not {"models", "fmus"} & set(sys.modules), "an FMU imported the repository's packages"
 '''
 
 
