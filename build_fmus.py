@@ -12,7 +12,9 @@ another version, or anyone's) would silently share the first one loaded. So
 the project files are staged as the package `exocosim_<digest of their
 contents>` and each adapter as `<script>_<digest>`, its imports rewritten to
 that package: FMUs built from the same sources share one copy, FMUs built
-from different sources never mix.
+from different sources never mix. Each adapter first puts its own FMU's copy
+on the package's search path (fmus/package_init.py): the copy first loaded
+may belong to an FMU the host has deleted since.
 
 The controllers need a surrogate model: after the plant FMUs, the `sysid`
 scenario is run with them and HAVOKc identifies the default model
@@ -88,9 +90,9 @@ def stage_adapter(script: Path, package: Path, tmp: Path) -> Path:
     if _BARE_IMPORT.search(text):
         raise ValueError(f"{script}: write `from models... import ...`, not `import models...`: "
                          "build_fmus.py rewrites `from` imports to the FMU's own package")
-    first = _PROJECT_IMPORT.search(text)
+    first = re.search(r"^from (models|fmus)[.\s]", text, re.MULTILINE)   # the first top-level one
     if first is None:
-        raise ValueError(f"{script}: imports nothing from models or fmus; not an adapter")
+        raise ValueError(f"{script}: no top-level import from models or fmus; not an adapter")
     text = _PROJECT_IMPORT.sub(rf"\1from {package.name}.\2\3", text)
     # before the first project import: this FMU's copy of the package first (fmus/package_init.py)
     bootstrap = (f"import os as _os  # added by build_fmus.py\nimport {package.name} as _project\n"
