@@ -107,17 +107,47 @@ def file_sha256(path: Path) -> str:
 
 
 class IOBlock:
-    """Value references and a preallocated value array for one FMI type."""
+    """Value references and a preallocated value array for one FMI type; with `storage`
+    (a numpy slice of the C type's dtype) the values live there."""
 
-    def __init__(self, type_name: str, names: list[str], variables: dict[str, Variable]):
+    def __init__(self, type_name: str, names: list[str], variables: dict[str, Variable], storage=None):
         self.type = type_name
         self.names = names
         n = len(names)
         self.n = n
         self.vr = (fmi2ValueReference * n)(*[variables[k].vr for k in names])
-        self.values = (C_TYPES[type_name] * n)()
-        self.array = np.ctypeslib.as_array(self.values) if n else np.zeros(0)
+        if storage is None:
+            self.values = (C_TYPES[type_name] * n)()
+            self.array = np.ctypeslib.as_array(self.values) if n else np.zeros(0)
+        else:
+            self.values = (C_TYPES[type_name] * n).from_buffer(storage)
+            self.array = storage
         self.index = {k: i for i, k in enumerate(names)}
+
+
+class OutputArena:
+    """One contiguous array per C type (double; int for Integer and Boolean) holding the
+    fetched outputs of every component, so that the recorder copies a row with one numpy
+    assignment per type, not one per component and type (it samples every step)."""
+
+    KIND = {"Real": "real", "Integer": "int", "Boolean": "int"}
+    DTYPE = {"real": np.float64, "int": np.dtype(ctypes.c_int)}
+
+    def __init__(self, counts: dict[str, int]):
+        sizes = {kind: 0 for kind in self.DTYPE}
+        for type_name, n in counts.items():
+            sizes[self.KIND[type_name]] += n
+        self.arrays = {kind: np.zeros(n, self.DTYPE[kind]) for kind, n in sizes.items()}
+        self._used = {kind: 0 for kind in self.DTYPE}
+
+    def take(self, type_name: str, n: int) -> tuple[str, int, np.ndarray]:
+        """(kind, offset, storage) of the next n values of an FMI type."""
+        kind = self.KIND[type_name]
+        start = self._used[kind]
+        if start + n > len(self.arrays[kind]):
+            raise ValueError(f"output arena: {kind} storage for {len(self.arrays[kind])} values is full")
+        self._used[kind] = start + n
+        return kind, start, self.arrays[kind][start:start + n]
 
 
 class Component:
@@ -210,17 +240,24 @@ class Component:
         self.instantiated = False
 
     # -- fast I/O for the stepping loop ----------------------------------------------
-    def prepare_io(self, inputs: list[str], outputs: list[str]) -> None:
-        """Allocate arrays for the variables exchanged every step, grouped by type."""
-        def group(names):
-            blocks = {}
-            for t in ("Real", "Integer", "Boolean"):
-                sel = [k for k in names if self.variables[k].type in ((t, "Enumeration") if t == "Integer" else (t,))]
-                if sel:
-                    blocks[t] = IOBlock(t, sel, self.variables)
-            return blocks
+    def by_type(self, names: list[str]) -> dict[str, list[str]]:
+        """The variables `names` grouped by the FMI type they are exchanged as."""
+        groups = {}
+        for t in ("Real", "Integer", "Boolean"):
+            sel = [k for k in names if self.variables[k].type in ((t, "Enumeration") if t == "Integer" else (t,))]
+            if sel:
+                groups[t] = sel
+        return groups
 
-        self.inputs, self.outputs = group(inputs), group(outputs)
+    def prepare_io(self, inputs: list[str], outputs: list[str], arena: OutputArena | None = None) -> None:
+        """Allocate arrays for the variables exchanged every step, grouped by type; the
+        outputs in `arena` if given (block.arena_place = (kind, offset) there)."""
+        self.inputs = {t: IOBlock(t, sel, self.variables) for t, sel in self.by_type(inputs).items()}
+        self.outputs = {}
+        for t, sel in self.by_type(outputs).items():
+            kind, offset, storage = arena.take(t, len(sel)) if arena is not None else (None, None, None)
+            self.outputs[t] = IOBlock(t, sel, self.variables, storage)
+            self.outputs[t].arena_place = (kind, offset)
         raw = self.fmu._functions   # ctypes functions by FMI name (fmpy 0.3)
         c = self.fmu.component
         self._setters = [(raw[f"fmi2Set{t}"], c, b.vr, b.n, b.values, t) for t, b in self.inputs.items()]

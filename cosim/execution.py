@@ -18,12 +18,13 @@ reaches the controllers before they compute their first outputs.
 """
 from __future__ import annotations
 
+import collections
 import math
 import time as wallclock
 from dataclasses import dataclass, field
 from functools import reduce
 
-from .components import Component, FMUError
+from .components import Component, FMUError, OutputArena
 from .config import Scenario, ScenarioError
 from .connections import check_fit, plan_links
 from .manipulators import EventSchedule
@@ -89,8 +90,12 @@ class Master:
         for cname, var in self.columns:
             if var not in fetched[cname]:
                 fetched[cname].append(var)
+        counts = collections.Counter()
         for name, c in comps.items():
-            c.prepare_io(inputs[name], fetched[name])
+            counts.update({t: len(sel) for t, sel in c.by_type(fetched[name]).items()})
+        self.arena = OutputArena(counts)
+        for name, c in comps.items():
+            c.prepare_io(inputs[name], fetched[name], self.arena)
         self.links = plan_links(sc, comps)
         self._copies = {name: _copy_list(self.links[name]) for name in comps}
 
@@ -112,7 +117,7 @@ class Master:
             self.initialize()
         sc = self.sc
         h, n_steps = sc.step, sc.n_steps
-        recorder = Recorder(self.components, self.columns, sc.start, h, n_steps, sc.record_every)
+        recorder = Recorder(self.arena, self.components, self.columns, sc.start, h, n_steps, sc.record_every)
         recorder.sample()
         events = EventSchedule(sc.events, sc.start, h)
         self.events = events

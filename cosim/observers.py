@@ -1,10 +1,11 @@
 """Observers: record the exchanged values while the master runs.
 
-The Recorder copies each component's fetched value block (a ctypes array the
-master already filled) into a preallocated table: one row per recorded
-communication point, no per-variable Python work in the loop. Results come
-out as a numpy structured array with a `time` field and `component.variable`
-fields, the layout fmpy uses.
+Every fetched output lives in the master's OutputArena: one contiguous array
+per C type, which the master's FMI calls fill. The Recorder copies each of
+those arrays into a preallocated table, one numpy assignment per type and row,
+no per-variable or per-component Python work in the loop. Results come out as
+a numpy structured array with a `time` field and `component.variable` fields,
+the layout fmpy uses.
 """
 from __future__ import annotations
 
@@ -12,22 +13,24 @@ from pathlib import Path
 
 import numpy as np
 
-from .components import Component
+from .components import Component, OutputArena
 
 
 class Recorder:
-    def __init__(self, components: dict[str, Component], columns: list[tuple[str, str]], start: float,
-                 step: float, n_steps: int, every: int):
+    def __init__(self, arena: OutputArena, components: dict[str, Component], columns: list[tuple[str, str]],
+                 start: float, step: float, n_steps: int, every: int):
         self.start, self.step, self.every = start, step, every
         self.n_rows = n_steps // every + 1
         self.rows = 0
-        self._blocks = []        # (values ctypes array, numpy table) per fetched block
+        kinds = [k for k, a in arena.arrays.items() if len(a)]
+        self._tables = [(arena.arrays[k], np.empty((self.n_rows, len(arena.arrays[k])), arena.arrays[k].dtype))
+                        for k in kinds]
         self._where = {}         # (comp, var) -> (table index, column)
         for cname, comp in components.items():
             for block in comp.outputs.values():
-                if block.n:
-                    self._where.update({(cname, k): (len(self._blocks), j) for k, j in block.index.items()})
-                    self._blocks.append((block.array, np.empty((self.n_rows, block.n), block.array.dtype)))
+                kind, offset = block.arena_place
+                if block.n and kind is not None:
+                    self._where.update({(cname, k): (kinds.index(kind), offset + j) for k, j in block.index.items()})
         missing = [c for c in columns if c not in self._where]
         if missing:
             raise ValueError(f"not fetched by the master: {missing}")
@@ -36,7 +39,7 @@ class Recorder:
     def sample(self) -> None:
         """Copy the current values into the next row."""
         r = self.rows
-        for values, table in self._blocks:
+        for values, table in self._tables:
             table[r] = values
         self.rows = r + 1
 
@@ -52,7 +55,7 @@ class Recorder:
         out["time"] = self.times
         for (c, v), name in zip(self.columns, names[1:]):
             b, j = self._where[(c, v)]
-            out[name] = self._blocks[b][1][:self.rows, j]
+            out[name] = self._tables[b][1][:self.rows, j]
         return out
 
 
