@@ -88,7 +88,7 @@ def timed_bare_loop(seconds: float, captured, breakdown: dict | None = None) -> 
         plans[name] = (sets, c._raw_do_step, c._c, gets, deque(captured[name]))
     due_names = [[entry[0].name for entry in due] for due in schedule]
     steps = {name: m.sc.step_multiple(name) * h for name in m.components}
-    memmove = ctypes.memmove
+    memmove, c_double = ctypes.memmove, ctypes.c_double   # the master's calls: bare ctypes functions
     clock = time.perf_counter
     t0 = clock()
     if breakdown is None:
@@ -100,7 +100,7 @@ def timed_bare_loop(seconds: float, captured, breakdown: dict | None = None) -> 
                     for (fn, c, vr, k, values), data in zip(sets, feed.popleft()[1]):
                         memmove(values, data, len(data))
                         fn(c, vr, k, values)
-                do_step(cc, t, steps[name], 1)
+                do_step(cc, c_double(t), c_double(steps[name]), 1)
                 for fn, c, vr, k, values in gets:
                     fn(c, vr, k, values)
     else:
@@ -117,7 +117,7 @@ def timed_bare_loop(seconds: float, captured, breakdown: dict | None = None) -> 
                         memmove(values, data, len(data))
                         fn(c, vr, k, values)
                 b = clock()
-                do_step(cc, t, steps[name], 1)
+                do_step(cc, c_double(t), c_double(steps[name]), 1)
                 d = clock()
                 for fn, c, vr, k, values in gets:
                     fn(c, vr, k, values)

@@ -1,9 +1,9 @@
 """One FMI 2.0 co-simulation FMU in the master: loading, life cycle, fast I/O.
 
 fmpy's FMU2Slave loads the binary and runs the life cycle. The hot path (set
-inputs, doStep, get outputs) calls the ctypes functions FMU2Slave loaded
-directly, with arrays allocated once: fmpy's per-call Python wrapper costs
-about 2.5 us, more than a small FMU's whole step. We check the status codes
+inputs, doStep, get outputs) calls the FMU's C functions directly, with
+arrays allocated once and no ctypes argument conversion: fmpy's per-call
+Python wrapper costs about 2.5 us, more than a small FMU's whole step. We check the status codes
 ourselves. The FMU's log messages are kept (the last `LOG_KEEP`) so that an
 error can be reported with what the FMU said.
 """
@@ -258,12 +258,22 @@ class Component:
             kind, offset, storage = arena.take(t, len(sel)) if arena is not None else (None, None, None)
             self.outputs[t] = IOBlock(t, sel, self.variables, storage)
             self.outputs[t].arena_place = (kind, offset)
-        raw = self.fmu._functions   # ctypes functions by FMI name (fmpy 0.3)
-        c = self.fmu.component
-        self._setters = [(raw[f"fmi2Set{t}"], c, b.vr, b.n, b.values, t) for t, b in self.inputs.items()]
-        self._getters = [(raw[f"fmi2Get{t}"], c, b.vr, b.n, b.values, t) for t, b in self.outputs.items()]
-        self._raw_do_step = raw["fmi2DoStep"]
+        # The hot path calls the FMU's functions without ctypes argtypes, every argument
+        # already a ctypes object of the C type the FMI header declares: conversion through
+        # argtypes costs ~0.4 us per call (fmi2GetReal of a no-op FMU: 1.44 -> 1.00 us), paid
+        # about 7 times per simulated millisecond in `free`.
+        c = ctypes.c_void_p(self.fmu.component)
+        self._setters = [(self._bare_function(f"fmi2Set{t}"), c, b.vr, ctypes.c_size_t(b.n), b.values, t)
+                         for t, b in self.inputs.items()]
+        self._getters = [(self._bare_function(f"fmi2Get{t}"), c, b.vr, ctypes.c_size_t(b.n), b.values, t)
+                         for t, b in self.outputs.items()]
+        self._raw_do_step = self._bare_function("fmi2DoStep")   # (c, fmi2Real, fmi2Real, fmi2Boolean)
         self._c = c
+
+    def _bare_function(self, name: str):
+        fn = self.fmu.dll[name]    # a new function object (fmpy's own, by attribute, has argtypes)
+        fn.restype = ctypes.c_int  # fmi2Status
+        return fn
 
     def _failed(self, call: str, status: int, time: float) -> FMUError:
         return FMUError(self.name, time, call, STATUS[status] if 0 <= status < len(STATUS) else str(status),
@@ -276,7 +286,7 @@ class Component:
                 raise self._failed(f"fmi2Set{t}", status, time)
 
     def do_step(self, time: float, step: float) -> None:
-        status = self._raw_do_step(self._c, time, step, 1)
+        status = self._raw_do_step(self._c, fmi2Real(time), fmi2Real(step), 1)
         if status > 1:
             raise self._failed("fmi2DoStep", status, time)
 
