@@ -119,6 +119,7 @@ class PortSlave(Fmi2Slave):
         self._tunable = {i for i, p in enumerate(self.ports) if p.causality == "parameter" and p.tunable}
         self._parameters = frozenset(self._fixed | self._tunable)
         self._changed: set[int] = set()
+        self._run_vrs, self._run, self._scattered_vrs = None, slice(0), None   # get_real's last requests
         self._initialized = False
         self.time = 0.0
         self.default_experiment = DefaultExperiment(start_time=0.0, step_size=self.default_step)
@@ -181,10 +182,23 @@ class PortSlave(Fmi2Slave):
                 v[vr] = x
 
     def get_real(self, vrs):
+        # a master fetches the same block every step; ours asks in reference order, and the
+        # outputs are declared together, so that block is a run: one slice, no per-value work
+        v = self.values
+        if vrs == self._run_vrs:
+            return v[self._run]
+        if vrs != self._scattered_vrs:
+            if vrs and vrs == list(range(vrs[0], vrs[0] + len(vrs))):
+                self._run_vrs, self._run = vrs, slice(vrs[0], vrs[0] + len(vrs))
+                return v[self._run]
+            self._scattered_vrs = vrs
+        return [v[vr] for vr in vrs]
+
+    def get_integer(self, vrs):
         v = self.values
         return [v[vr] for vr in vrs]
 
-    get_integer = get_boolean = get_string = get_real
+    get_boolean = get_string = get_integer
 
     def set_real(self, vrs, values):
         self._set_many(vrs, values)
