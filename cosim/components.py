@@ -268,6 +268,7 @@ class Component:
         self._getters = [(self._bare_function(f"fmi2Get{t}"), c, b.vr, ctypes.c_size_t(b.n), b.values, t)
                          for t, b in self.outputs.items()]
         self._raw_do_step = self._bare_function("fmi2DoStep")   # (c, fmi2Real, fmi2Real, fmi2Boolean)
+        self._step_size, self._step_c = None, None
         self._c = c
 
     def _bare_function(self, name: str):
@@ -286,7 +287,9 @@ class Component:
                 raise self._failed(f"fmi2Set{t}", status, time)
 
     def do_step(self, time: float, step: float) -> None:
-        status = self._raw_do_step(self._c, fmi2Real(time), fmi2Real(step), 1)
+        if step != self._step_size:     # a component mostly repeats its step size
+            self._step_size, self._step_c = step, fmi2Real(step)
+        status = self._raw_do_step(self._c, fmi2Real(time), self._step_c, 1)
         if status > 1:
             raise self._failed("fmi2DoStep", status, time)
 

@@ -90,8 +90,9 @@ class Master:
         for cname, var in self.columns:
             if var not in fetched[cname]:
                 fetched[cname].append(var)
-        for name, c in comps.items():   # in reference order: FMUs declare an output block together
-            fetched[name].sort(key=lambda var, c=c: c.variables[var].vr)
+        for name, c in comps.items():   # in reference order: FMUs declare their inputs and outputs together
+            for names in (inputs[name], fetched[name]):
+                names.sort(key=lambda var, c=c: c.variables[var].vr)
         counts = collections.Counter()
         for name, c in comps.items():
             counts.update({t: len(sel) for t, sel in c.by_type(fetched[name]).items()})

@@ -120,6 +120,7 @@ class PortSlave(Fmi2Slave):
         self._parameters = frozenset(self._fixed | self._tunable)
         self._changed: set[int] = set()
         self._run_vrs, self._run, self._scattered_vrs = None, slice(0), None   # get_real's last requests
+        self._input_run_vrs, self._input_run = None, slice(0)                  # _set_many's
         self._initialized = False
         self.time = 0.0
         self.default_experiment = DefaultExperiment(start_time=0.0, step_size=self.default_step)
@@ -173,13 +174,18 @@ class PortSlave(Fmi2Slave):
         self.values[vr] = value
 
     def _set_many(self, vrs, values):
-        if self._initialized and not self._parameters.isdisjoint(vrs):
-            for vr, x in zip(vrs, values):
-                self._set(vr, x)
-        else:   # the per-step path: inputs only
+        if vrs == self._input_run_vrs:   # the inputs a master sets every step, a run: one slice
+            self.values[self._input_run] = values
+            return
+        if self._parameters.isdisjoint(vrs):
+            if vrs and vrs == list(range(vrs[0], vrs[0] + len(vrs))):
+                self._input_run_vrs, self._input_run = vrs, slice(vrs[0], vrs[0] + len(vrs))
             v = self.values
             for vr, x in zip(vrs, values):
                 v[vr] = x
+        else:
+            for vr, x in zip(vrs, values):
+                self._set(vr, x)
 
     def get_real(self, vrs):
         # a master fetches the same block every step; ours asks in reference order, and the

@@ -137,6 +137,18 @@ def test_payload_is_tunable(project_fmus):
     assert abs(o["F_shoulder_z"] - 5.5 * 10.0) < 0.05
 
 
+def test_fixed_parameter_is_refused_after_initialisation(project_fmus):
+    """Inputs set every step take a fast path in the adapter; a parameter set among them
+    must still go through the FMI rules (fixed: refused once initialised)."""
+    from cosim.components import FMUError
+    h = arm(project_fmus)
+    h.step(1e-3, M1=0.5)
+    with pytest.raises(FMUError) as e:
+        h.set("m1", 4.0)
+    assert "m1" in " ".join(e.value.log) and "fixed" in " ".join(e.value.log)
+    h.c.terminate_and_free(fatal=True)
+
+
 def test_non_finite_input_is_an_error_naming_the_port(project_fmus):
     from cosim.components import FMUError
     h = arm(project_fmus)
