@@ -90,11 +90,12 @@ class Master:
         for cname, var in self.columns:
             if var not in fetched[cname]:
                 fetched[cname].append(var)
-        for name, c in comps.items():   # in reference order: FMUs declare their inputs and outputs together
-            for names in (inputs[name], fetched[name]):
-                names.sort(key=lambda var, c=c: c.variables[var].vr)
         counts = collections.Counter()
         for name, c in comps.items():
+            # in value-reference order: an FMU that declares its inputs (outputs) together
+            # then gets one run of references per call, which ours read with one slice
+            for names in (inputs[name], fetched[name]):
+                names.sort(key=lambda var, c=c: c.variables[var].vr)
             counts.update({t: len(sel) for t, sel in c.by_type(fetched[name]).items()})
         self.arena = OutputArena(counts)
         for name, c in comps.items():
