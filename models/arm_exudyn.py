@@ -199,35 +199,31 @@ class ExudynArm:
                                         a[3] + p.l1 * dd1 * s1 + p.l2 * dd2 * s2])
 
     def _read_state(self):
-        """Positions (xe, ze, xh, zh) and velocities from Exudyn; updates the continuous angles
-        and rates; also returns cos and sin of phi1 (the contact point needs them)."""
+        """Positions (xe, ze, xh, zh) and velocities from Exudyn; updates the continuous angles and rates."""
         q = self._sd.GetODE2Coordinates().tolist()
         v = self._sd.GetODE2Coordinates_t().tolist()
         r = self._ref
         xe, ze, xh, zh = r[0] + q[0], r[1] + q[1], r[2] + q[2], r[3] + q[3]
-        # kin.segment_angle, inlined: this runs every step
-        phi1 = kin.unwrap(math.atan2(xe, -ze), self._phi[0])
-        phi2 = kin.unwrap(math.atan2(xh - xe, -(zh - ze)), self._phi[1])
-        c1, s1 = math.cos(phi1), math.sin(phi1)
-        w1 = (v[0] * c1 + v[1] * s1) / self.p.l1
+        phi1 = kin.unwrap(kin.segment_angle(xe, ze), self._phi[0])
+        phi2 = kin.unwrap(kin.segment_angle(xh - xe, zh - ze), self._phi[1])
+        w1 = (v[0] * math.cos(phi1) + v[1] * math.sin(phi1)) / self.p.l1
         w2 = ((v[2] - v[0]) * math.cos(phi2) + (v[3] - v[1]) * math.sin(phi2)) / self.p.l2
         self._phi, self._rates = (phi1, phi2), (w1, w2)
-        return (xe, ze, xh, zh), v, c1, s1
+        return (xe, ze, xh, zh), v
 
     def _compute_outputs(self) -> ArmOutputs:
         p = self.p
-        (xe, ze, xh, zh), v, c1, s1 = self._read_state()
+        (xe, ze, xh, zh), v = self._read_state()
         (phi1, phi2), (w1, w2) = self._phi, self._rates
         acc = self._acc = self._sd.GetODE2Coordinates_tt().tolist()
-        a = p.a_contact   # the contact point on the upper arm (kin.point_on_upper_arm)
-        xc, zc, vxc, vzc = a * s1, -a * c1, a * w1 * c1, a * w1 * s1
+        xc, zc, vxc, vzc = kin.point_on_upper_arm(phi1, w1, p.a_contact)
         # Bearing force on the arm from Newton's law for the whole arm: the torques
         # are internal or pure couples, so only gravity and support are external.
         _, _, Fx_sup, Fz_sup = self._inputs
         mh = p.m_hand
         F_sh_x = p.m1 * acc[0] + mh * acc[2] - Fx_sup
         F_sh_z = p.m1 * (acc[1] + p.g) + mh * (acc[3] + p.g) - Fz_sup
-        kinetic = 0.5 * (p.m1 * (v[0] * v[0] + v[1] * v[1]) + mh * (v[2] * v[2] + v[3] * v[3]))
+        kinetic = 0.5 * (p.m1 * (v[0] ** 2 + v[1] ** 2) + mh * (v[2] ** 2 + v[3] ** 2))
         potential = p.g * (p.m1 * ze + mh * zh)
         return ArmOutputs(phi1, phi2, w1, w2, phi2 - phi1, w2 - w1, xe, ze, xh, zh, xc, zc, vxc, vzc,
                           F_sh_x, F_sh_z, kinetic + potential)
