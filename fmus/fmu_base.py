@@ -119,8 +119,7 @@ class PortSlave(Fmi2Slave):
         self._tunable = {i for i, p in enumerate(self.ports) if p.causality == "parameter" and p.tunable}
         self._parameters = frozenset(self._fixed | self._tunable)
         self._changed: set[int] = set()
-        self._run_vrs, self._run, self._scattered_vrs = None, slice(0), None   # get_real's last requests
-        self._input_run_vrs, self._input_run = None, slice(0)                  # _set_many's
+        self._reads, self._writes = _Request(), _Request(excluded=self._parameters)
         self._initialized = False
         self.time = 0.0
         self.default_experiment = DefaultExperiment(start_time=0.0, step_size=self.default_step)
@@ -174,12 +173,12 @@ class PortSlave(Fmi2Slave):
         self.values[vr] = value
 
     def _set_many(self, vrs, values):
-        if vrs == self._input_run_vrs:   # the inputs a master sets every step, a run: one slice
-            self.values[self._input_run] = values
-            return
-        if self._parameters.isdisjoint(vrs):
-            if vrs and vrs == list(range(vrs[0], vrs[0] + len(vrs))):
-                self._input_run_vrs, self._input_run = vrs, slice(vrs[0], vrs[0] + len(vrs))
+        w = self._writes
+        if vrs != w.vrs:
+            w.learn(vrs)
+        if w.run is not None:          # inputs only, consecutive references: one slice
+            self.values[w.run] = values
+        elif self._parameters.isdisjoint(vrs):
             v = self.values
             for vr, x in zip(vrs, values):
                 v[vr] = x
@@ -188,17 +187,11 @@ class PortSlave(Fmi2Slave):
                 self._set(vr, x)
 
     def get_real(self, vrs):
-        # a master fetches the same block every step; ours asks in reference order, and the
-        # outputs are declared together, so that block is a run: one slice, no per-value work
+        r = self._reads
+        if vrs != r.vrs:
+            r.learn(vrs)
         v = self.values
-        if vrs == self._run_vrs:
-            return v[self._run]
-        if vrs != self._scattered_vrs:
-            if vrs and vrs == list(range(vrs[0], vrs[0] + len(vrs))):
-                self._run_vrs, self._run = vrs, slice(vrs[0], vrs[0] + len(vrs))
-                return v[self._run]
-            self._scattered_vrs = vrs
-        return [v[vr] for vr in vrs]
+        return v[r.run] if r.run is not None else [v[vr] for vr in vrs]
 
     def get_integer(self, vrs):
         v = self.values
@@ -285,6 +278,21 @@ class PortSlave(Fmi2Slave):
             for unknown in outputs:
                 SubElement(initial, "Unknown", index=unknown.get("index"))
         return root
+
+
+class _Request:
+    """The value references a master asked for last and, if they are consecutive (and none
+    is `excluded`), their slice of the value list. A master asks for the same block every
+    step; ours asks in reference order and our ports declare inputs and outputs together,
+    so that block is one slice: no per-value Python work on the hot path."""
+
+    def __init__(self, excluded: frozenset = frozenset()):
+        self.excluded, self.vrs, self.run = excluded, None, None
+
+    def learn(self, vrs: list[int]) -> None:
+        consecutive = bool(vrs) and vrs == list(range(vrs[0], vrs[0] + len(vrs)))
+        self.vrs = vrs
+        self.run = slice(vrs[0], vrs[0] + len(vrs)) if consecutive and self.excluded.isdisjoint(vrs) else None
 
 
 def finite(name: str, value: float) -> float:
