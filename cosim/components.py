@@ -3,9 +3,9 @@
 fmpy's FMU2Slave loads the binary and runs the life cycle. The hot path (set
 inputs, doStep, get outputs) calls the FMU's C functions directly, with
 arrays allocated once and no ctypes argument conversion: fmpy's per-call
-Python wrapper costs about 2.5 us, more than a small FMU's whole step. We check the status codes
-ourselves. The FMU's log messages are kept (the last `LOG_KEEP`) so that an
-error can be reported with what the FMU said.
+Python wrapper costs about 2.5 us, more than a small FMU's whole step. We
+check the status codes ourselves. The FMU's log messages are kept (the last
+`LOG_KEEP`) so that an error can be reported with what the FMU said.
 """
 from __future__ import annotations
 
@@ -107,10 +107,12 @@ def file_sha256(path: Path) -> str:
 
 
 class IOBlock:
-    """Value references and a preallocated value array for one FMI type; with `storage`
-    (a numpy slice of the C type's dtype) the values live there."""
+    """Value references and a preallocated value array for one FMI type; with `place`
+    (kind, offset, storage) from an OutputArena the values live in its storage there."""
 
-    def __init__(self, type_name: str, names: list[str], variables: dict[str, Variable], storage=None):
+    def __init__(self, type_name: str, names: list[str], variables: dict[str, Variable], place=None):
+        kind, offset, storage = place or (None, None, None)
+        self.arena_place = (kind, offset)
         self.type = type_name
         self.names = names
         n = len(names)
@@ -253,11 +255,8 @@ class Component:
         """Allocate arrays for the variables exchanged every step, grouped by type; the
         outputs in `arena` if given (block.arena_place = (kind, offset) there)."""
         self.inputs = {t: IOBlock(t, sel, self.variables) for t, sel in self.by_type(inputs).items()}
-        self.outputs = {}
-        for t, sel in self.by_type(outputs).items():
-            kind, offset, storage = arena.take(t, len(sel)) if arena is not None else (None, None, None)
-            self.outputs[t] = IOBlock(t, sel, self.variables, storage)
-            self.outputs[t].arena_place = (kind, offset)
+        self.outputs = {t: IOBlock(t, sel, self.variables, arena.take(t, len(sel)) if arena is not None else None)
+                        for t, sel in self.by_type(outputs).items()}
         # The hot path calls the FMU's functions without ctypes argtypes, every argument
         # already a ctypes object of the C type the FMI header declares: conversion through
         # argtypes costs ~0.4 us per call (fmi2GetReal of a no-op FMU: 1.44 -> 1.00 us), paid
