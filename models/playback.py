@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .tables import read_columns
+
 
 class Playback:
     """Linear interpolation in time; before the first and after the last sample the end values hold."""
@@ -22,11 +24,7 @@ class Playback:
 
     @classmethod
     def from_csv(cls, path: str | Path, column: str) -> "Playback":
-        from .sysid.data import DataError, read_columns
-        try:
-            names, table = read_columns(path)
-        except DataError as e:
-            raise ValueError(str(e)) from None
+        names, table = read_columns(path)   # DataError (a ValueError) names the file
         for c in ("time", column):
             if c not in names:
                 raise ValueError(f"{path}: no column {c!r}; columns are {', '.join(names)}")
