@@ -32,11 +32,14 @@ commands, lets the plan follow last period's shape inside the blocks: the
 earlier form (U = M U_b, period term |M U_b - u_P|^2) could not, which left a
 floor 2-4x higher with a clean sensor. The horizon must not exceed one period.
 
-The QP is built once as a casadi Function around the qrqp solver (dense active set,
-code-generated as self-contained C for the PLC FMU), warm-started from the
-previous solution (see _build for the active set). A safety layer clips whatever comes out to the limits and
-the rate; if the solver fails or an input is not finite, the command ramps the
-last safe value to zero at the rate limit and `status` says why.
+The first jump (from u_k) involves dU_b[0] alone: it narrows that move's bounds
+instead of being a row. The QP is built once as a casadi Function around the qrqp
+solver (dense active set, code-generated as self-contained C for the PLC FMU),
+warm-started from the previous solution (see _build for the active set); if that
+fails, the fallback solves of SOLVE_ATTEMPTS, each solution checked against the
+constraints. A safety layer clips whatever comes out to the limits and the rate;
+if every solve fails or an input is not finite, the command ramps the last safe
+value to zero at the rate limit and `status` says why.
 """
 from __future__ import annotations
 
@@ -44,6 +47,7 @@ import math
 import time
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -60,6 +64,35 @@ class MpcStatus(IntEnum):
 
 
 MAX_MEMORY_SMOOTHING = 16   # samples: the C controller's fixed kernel buffer
+
+class SolveAttempt(NamedTuple):
+    """One way of starting qrqp on the step's QP (see SOLVE_ATTEMPTS)."""
+    warm: bool                  # from the previous solution (else from no correction)
+    rate_row_weight: float      # the rate rows and the soft-bound rows scaled by these:
+    soft_row_weight: float      # the same QP, other choices of qrqp
+    active_bounds: str          # the force's bounds in the initial active set: "lower", "upper" or ""
+
+    @property
+    def lam_bounds(self) -> float:
+        """qrqp's initial multiplier of the force's bounds: < 0 lower active, > 0 upper active."""
+        return {"lower": -1.0, "upper": 1.0, "": 0.0}[self.active_bounds]
+
+
+# The solves tried in turn until one succeeds. qrqp adds or drops the constraint with the
+# largest residual; on degenerate active sets (force bounds and rate rows active on the
+# same moves, as when the support saturates at 0) it can cycle or stall with a singular
+# KKT system. Rows weighted down let it add the bounds first, and an initial active set
+# of the lower (upper) bounds is the solution whenever the reference asks for less than
+# no (more than full) support. Measured on 1189 steps whose warm solve failed (clean and
+# noisy sensor, r_move 1e-5 to 1e-4, references -3 to -4.9 N*m, replayed): the 2nd
+# attempt solves 1151, all six 1182, each equal to qpOASES's solution within 1e-12 N.
+# The C controller tries the same list (mpc_config.h).
+SOLVE_ATTEMPTS = (SolveAttempt(True, 1.0, 1.0, ""), SolveAttempt(False, 1 / 150, 1 / 30, "lower"),
+                  SolveAttempt(False, 1 / 150, 1 / 30, "upper"), SolveAttempt(False, 1.0, 1.0, ""),
+                  SolveAttempt(False, 1 / 150, 1 / 30, ""), SolveAttempt(False, 1.0, 1.0, "lower"))
+QP_MAX_ITER = 50   # per attempt: bounds a failing step's time (nominal solves take 1-3 iterations)
+FEASIBILITY_TOL = 1e-5   # N, N*m: a solution may violate its constraints by this much (qrqp's 1e-8 on
+                         # rows weighted down to 1/150, and rounding)
 
 
 def binomial_kernel(m: int) -> list[float]:
@@ -152,6 +185,14 @@ def move_blocks(N: int, n_moves: int, kind: str) -> np.ndarray:
     return np.searchsorted(edges, np.arange(N), side="right")
 
 
+def _casadi_sparse(m: sp.spmatrix) -> ca.DM:
+    """A scipy sparse matrix as a sparse casadi DM (the generated C keeps it sparse)."""
+    m = sp.csc_matrix(m)
+    m.eliminate_zeros()
+    m.sort_indices()
+    return ca.DM(ca.Sparsity(m.shape[0], m.shape[1], m.indptr.tolist(), m.indices.tolist()), m.data)
+
+
 def prediction_matrices(model: WindowModel, N: int):
     """Phi (N x nx, sparse rows C A^j, j = 1..N) and Gamma (N x N, Gamma[j, i] = C A^(j-1-i) B)."""
     A = sp.csr_matrix(model.A)
@@ -235,27 +276,31 @@ class SurrogateMPC:
         w = ca.MX.sym("w", 9)   # q_track, r_move, F_cap, du_max, y_min, y_max, w_s, w_l1, r_period
         ns = len(self.soft_rows)
         z0 = ca.MX.sym("z0", nz)                         # warm start: the previous solution
+        row_scale = ca.MX.sym("row_scale", 2)            # weights of the rate rows and the soft rows (SolveAttempt)
+        lam_bounds = ca.MX.sym("lam_bounds")             # initial multiplier of the force's bounds (SolveAttempt)
         q, rm, F_cap, du, y_lo, y_hi, ws, wl, rp = (w[i] for i in range(9))
         u_off = float(self.model.u_offset[0])
-        # baseline plan c (physical N)
-        c = ca.DM(self.base_prev) * u_prev
+        # baseline plan c (physical N): c = S x + base_prev u_prev + c_off
+        S = sp.csr_matrix((np.ones(len(self.base_rows)), tuple(zip(*self.base_rows)) or ([], [])),
+                          shape=(N, self.model.nx))
+        c_off = np.isin(np.arange(N), [i for i, _ in self.base_rows]).astype(float) * u_off
+        c = ca.DM(self.base_prev) * u_prev + ca.DM(c_off)
         if self.base_rows:
-            rows, idx = zip(*self.base_rows)
-            S = ca.DM(ca.Sparsity.triplet(N, self.model.nx, list(rows), list(idx)), 1.0)
-            c += ca.mtimes(S, x) + ca.DM(np.isin(np.arange(N), rows).astype(float)) * u_off
-        # one step with the command already decided, then the horizon with the baseline plan:
-        # Phi A x + Phi B u_prev + Gamma c
-        PhiA = (Phi @ sp.csr_matrix(self.model.A)).tocsr()
-        PhiA.eliminate_zeros()
-        PhiA.sort_indices()
+            c += ca.mtimes(_casadi_sparse(S), x)
+        # torque over the horizon with dU_b = 0 (one step with the command already decided,
+        # then the baseline plan): Phi A x + Phi B (u_prev - u_off) + e_off + Gamma c
+        #   = P x + p_u u_prev + p_0.
+        # The QP needs only G' (free - r) and the soft points of it: with those rows of P
+        # folded in here (K), a step costs ~1/5 of the multiply-adds of the whole horizon
+        PhiA = Phi @ sp.csr_matrix(self.model.A)
         PhiB = np.asarray(Phi @ self.model.B).ravel()
-        # CSR arrays of PhiA are the CSC arrays of its transpose: casadi keeps it sparse (C code too)
-        PhiAT = ca.DM(ca.Sparsity(PhiA.shape[1], PhiA.shape[0], PhiA.indptr.tolist(), PhiA.indices.tolist()),
-                      PhiA.data)
-        u_dev = u_prev - u_off
-        free = (ca.mtimes(PhiAT.T, x) + ca.DM(PhiB) * u_dev + ca.DM(self.e_off)
-                + ca.mtimes(ca.DM(self.Gamma), c))                 # torque with dU_b = 0
-        e0 = free - r
+        P = (PhiA + sp.csr_matrix(self.Gamma) @ S).tocsr()
+        p_u = PhiB + self.Gamma @ self.base_prev
+        p_0 = self.e_off - PhiB * u_off + self.Gamma @ c_off
+        rows = sp.vstack([sp.csr_matrix(Gs_full.T) @ P, P[self.soft_rows]]).tocsr()
+        K = ca.mtimes(_casadi_sparse(rows), x)
+        Gt_e0 = K[:nm] + ca.DM(Gs_full.T @ p_u) * u_prev + ca.DM(Gs_full.T @ p_0) - ca.DM(Gs_full.sum(0)) * r
+        ys = K[nm:] + ca.DM(p_u[self.soft_rows]) * u_prev + ca.DM(p_0[self.soft_rows])
         Mp = self.M if self.periodic else np.zeros_like(self.M)   # no period: no period term
         GtG, DtD, MtM = ca.DM(Gs_full.T @ Gs_full), ca.DM(f * f * (D.T @ D)), ca.DM(f * f * (Mp.T @ Mp))
         H = ca.blockcat([[2 * (q * GtG + rm * DtD + rp * MtM), ca.DM.zeros(nm, 1)], [ca.DM.zeros(1, nm), 2 * ws]])
@@ -263,14 +308,18 @@ class SurrogateMPC:
         # first from u_k); r_move |D dU_b + dc|^2 penalises them, the rate limit bounds them
         first = [int(np.argmax(self.block == j)) for j in range(nm)]
         dc = ca.vertcat(c[0] - u_prev, *[c[i] - c[i - 1] for i in first[1:]])
-        g_moves = q * ca.mtimes(ca.DM(Gs_full.T), e0) + rm * f * ca.mtimes(ca.DM(D.T), dc)
+        g_moves = q * Gt_e0 + rm * f * ca.mtimes(ca.DM(D.T), dc)
         g = ca.vertcat(2 * g_moves, wl)
         Gsoft = Gs_full[self.soft_rows]
-        A = ca.DM(np.block([[f * D, np.zeros((nm, 1))], [Gsoft, -np.ones((ns, 1))], [Gsoft, np.ones((ns, 1))]]))
-        ys = free[self.soft_rows.tolist()]
+        # rate rows for the jumps into blocks 1.. (D dU_b + dc); the first jump, from the command
+        # applied now, involves dU_0 alone: it narrows dU_0's bounds instead of being a row
+        # parallel to them (with both active qrqp's KKT is singular and the solve fails)
+        a_rate = ca.DM(np.c_[f * D[1:], np.zeros((nm - 1, 1))])
+        a_soft = ca.DM(np.block([[Gsoft, -np.ones((ns, 1))], [Gsoft, np.ones((ns, 1))]]))
+        A = ca.vertcat(row_scale[0] * a_rate, row_scale[1] * a_soft)
         # within a block U moves as the baseline does (last period's commands kept the limit)
-        lba = ca.vertcat(-du - dc, -ca.inf * ca.DM.ones(ns), y_lo - ys)
-        uba = ca.vertcat(du - dc, y_hi - ys, ca.inf * ca.DM.ones(ns))
+        lba = ca.vertcat(row_scale[0] * (-du - dc[1:, 0]), -ca.inf * ca.DM.ones(ns), row_scale[1] * (y_lo - ys))
+        uba = ca.vertcat(row_scale[0] * (du - dc[1:, 0]), row_scale[1] * (y_hi - ys), ca.inf * ca.DM.ones(ns))
         # 0 <= c_i + dU_j <= F_cap at every sample i of block j
         ends = first[1:] + [N]
         lo = [-c[first[j]] for j in range(nm)]
@@ -279,21 +328,36 @@ class SurrogateMPC:
             for i in range(first[j] + 1, ends[j]):
                 lo[j] = ca.fmax(lo[j], -c[i])
                 hi[j] = ca.fmin(hi[j], F_cap - c[i])
+        lo[0], hi[0] = ca.fmax(lo[0], -du - dc[0]), ca.fmin(hi[0], du - dc[0])
         scale = ca.DM(np.r_[np.full(nm, f), 1.0])           # z (physical) = scale * v (scaled)
         lbx, ubx = ca.vertcat(*lo, 0.0) / scale, ca.vertcat(*hi, ca.inf) / scale
         qp = ca.conic("mpc_qp", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
                       {"print_iter": False, "print_header": False, "print_info": False, "print_problem": False,
-                       "error_on_fail": True, "max_iter": 200})
-        # warm start: the previous solution, and as initial active set only the slack's bound
-        # s >= 0 (multiplier -w_l1: the soft bounds hardly ever bind). The previous multipliers
-        # as active set made rare solves take 20-70 iterations, the bounds moving with the
-        # baseline (p99 1.7 ms against 0.46 ms, on the surrogate in closed loop); an empty
-        # one costs an iteration more in every solve
-        sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=z0 / scale,
-                 lam_x0=ca.vertcat(ca.DM.zeros(nm), -wl))
+                       "error_on_fail": True, "max_iter": QP_MAX_ITER})
+        # warm start: the previous solution, and as initial active set the slack's bound s >= 0
+        # (multiplier -w_l1: the soft bounds hardly ever bind), in fallbacks also the force's
+        # lower or upper bounds (lam_bounds < 0 or > 0). The previous multipliers as active set
+        # made rare solves take 20-70 iterations, the bounds moving with the baseline (p99
+        # 1.7 ms against 0.46 ms, on the surrogate in closed loop); an empty one costs an
+        # iteration more in every solve. qrqp takes start point and active set as given, so
+        # they must agree (bounds active but the moves elsewhere: it reported success at
+        # once, wrongly): the moves start on the bounds made active, the slack at s = 0
+        v0 = ca.if_else(lam_bounds < 0, lbx[:nm], ca.if_else(lam_bounds > 0, ubx[:nm], z0[:nm] / f))
+        sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=ca.vertcat(v0, 0.0),
+                 lam_x0=ca.vertcat(lam_bounds * ca.DM.ones(nm), -wl))
         z = sol["x"] * scale
-        self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0], [z, c[0] + z[0]],
-                                    ["x", "r", "u_prev", "w", "z0"], ["z", "u_next"])
+        # qrqp has reported success at points that violate the constraints (by up to 29 N, in
+        # ~0.5 % of the fallback solves measured): the step checks its own solution, in N
+        # for the bounds and rate rows and N*m for the soft rows, unweighted
+        v = sol["x"]
+        a_v = ca.mtimes(ca.vertcat(a_rate, a_soft), v)
+        lba0 = ca.vertcat(-du - dc[1:, 0], -ca.inf * ca.DM.ones(ns), y_lo - ys)
+        uba0 = ca.vertcat(du - dc[1:, 0], y_hi - ys, ca.inf * ca.DM.ones(ns))
+        violation = ca.mmax(ca.vertcat(lba0 - a_v, a_v - uba0, (lbx - v) * scale, (v - ubx) * scale))
+        self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0, row_scale, lam_bounds],
+                                    [z, c[0] + z[0], violation],
+                                    ["x", "r", "u_prev", "w", "z0", "row_scale", "lam_bounds"],
+                                    ["z", "u_next", "violation"])
         s = self.s
         self.du_max = s.rate_limit * self.dt             # N per sample
         self.weights = np.array([s.q_track, s.r_move, s.F_cap, self.du_max, s.y_min, s.y_max, s.w_slack,
@@ -304,6 +368,7 @@ class SurrogateMPC:
         nm = self.n_moves
         self.u_last = 0.0
         self.z = np.zeros(nm + 1)
+        self._cold = np.zeros(nm + 1)
         self.status = MpcStatus.WARMING_UP
         self.solve_time = 0.0
 
@@ -321,16 +386,17 @@ class SurrogateMPC:
         if not (math.isfinite(r) and np.all(np.isfinite(x))):
             return self._ramp_down(MpcStatus.INPUT_NOT_FINITE)
         t0 = time.perf_counter()
-        try:
-            z, u_next = self.function(x, r, self.u_last, self.weights, self.z)
-        except RuntimeError:
-            # qrqp can fail from a warm start that no longer fits (the bounds move with the
-            # baseline); a cold start then solves
+        for a in SOLVE_ATTEMPTS:
             try:
-                z, u_next = self.function(x, r, self.u_last, self.weights, np.zeros_like(self.z))
+                z, u_next, violation = self.function(x, r, self.u_last, self.weights, self.z if a.warm else self._cold,
+                                                     (a.rate_row_weight, a.soft_row_weight), a.lam_bounds)
             except RuntimeError:
-                self.solve_time = time.perf_counter() - t0
-                return self._ramp_down(MpcStatus.SOLVER_FAILED)
+                continue
+            if float(violation) <= FEASIBILITY_TOL:
+                break
+        else:
+            self.solve_time = time.perf_counter() - t0
+            return self._ramp_down(MpcStatus.SOLVER_FAILED)
         z, u_next = np.asarray(z).ravel(), float(u_next)
         self.solve_time = time.perf_counter() - t0
         if not (np.all(np.isfinite(z)) and math.isfinite(u_next)):

@@ -84,6 +84,28 @@ def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, mod
     assert np.max(np.abs(ys[19 * P:] + 5.0)) < 1e-6
 
 
+@pytest.mark.parametrize("r, F_end", [(20.0, 0.0), (-60.0, 150.0)])
+def test_unreachable_reference_saturates_without_solver_failure(project_fmus, r, F_end):
+    """Plant = the default surrogate at rest, a reference the support cannot reach (above
+    the unsupported torque: it would need pulling; below what F_cap gives): the command
+    goes to the limit and stays there, every QP solved (status OK at every sample). With
+    the force's bounds active on every move the QP is degenerate; qrqp failed on it from
+    a warm and a cold start alike (the command then ramps to zero) before the first rate
+    row became a bound and SOLVE_ATTEMPTS was added."""
+    model = load_model(MODEL)
+    # soft output bounds out of the way: with F_cap the torque would pass the default -30 N*m
+    mpc = SurrogateMPC(model, MpcSettings(r_move=1e-5, r_period=1e-4, y_min=-100.0))
+    A, B = model._A, model.B[:, 0]
+    x, u_applied, us = np.zeros(model.nx), 0.0, []
+    for k in range(3 * model.window.period):
+        u_next = mpc.step(x, r)
+        assert mpc.status == MpcStatus.OK, (k, mpc.status)
+        x = A @ x + B * (u_applied - model.u_offset[0])
+        u_applied = u_next
+        us.append(u_next)
+    assert np.all(np.array(us[-model.window.period:]) == F_end)
+
+
 def test_horizon_longer_than_the_period_is_refused(small_model):
     with pytest.raises(ValueError, match="horizon 0.5 s .* longer than the model's period"):
         SurrogateMPC(small_model, MpcSettings(horizon=0.5))
@@ -230,7 +252,7 @@ def test_clean_sensor_mpc_learns_below_the_blocked_plan_floor(project_fmus, tmp_
     r_period 3e-4): deciding corrections to last period's commands, the MPC learns the
     periodic support from cycle to cycle; the sixth cycle from 12 s (42-48 s) measured
     0.0032 N*m. The earlier form (a plan of blocked absolute commands) stopped at
-    0.0072 N*m. Asserted: below 0.0045 N*m, and no solver failure after start-up."""
+    0.0072 N*m. Asserted: below 0.0045 N*m, and no solver failure."""
     from cosim.runner import run_scenario
     text = (mpc_with_controller_c(project_fmus)
             .replace("stop = 60.0", "stop = 48.0")
@@ -240,10 +262,11 @@ def test_clean_sensor_mpc_learns_below_the_blocked_plan_floor(project_fmus, tmp_
     assert summary["complete"]
     cycle = (res["time"] >= 42.0) & (res["time"] < 48.0)
     assert float(np.std(res["Task.M1"][cycle])) < 0.0045
-    # with so little regularisation qrqp fails on the first ~40 solves after the warm-up
-    # (6.5 s; the command stays 0 meanwhile), never later
+    # with so little regularisation the warm solve fails on degenerate QPs (the ramp from
+    # zero after the warm-up at 6.5 s): the fallbacks of SOLVE_ATTEMPTS solve every one
+    # (before them, ~15 steps failed and their ramps to zero were learnt into the next period)
     failed = res["time"][res["Controller.status"] == 2]
-    assert failed.size == 0 or failed.max() < 7.0, failed.max()
+    assert failed.size == 0, failed[:10]
 
 
 def test_controller_c_sources(project_fmus, tmp_path):

@@ -65,7 +65,9 @@ typedef struct {
     /* MPC */
     double *x, *w_qp;
     double z[NZ], z_out[NZ];     /* warm start (the previous solution) and the new one */
+    double z_cold[NZ];           /* the cold start: zeros */
     double u_next;               /* the QP's command for the next sample: baseline + correction */
+    double violation;            /* the largest constraint violation of the QP's solution (N, N*m) */
     double u_last, weights[9];   /* the QP's parameter vector w, as models/mpc.py */
     const casadi_real **arg;
     casadi_real **res;
@@ -365,13 +367,14 @@ static double mpc_decide(Instance *c, double r) {
         return ramp_down(c, STATUS_WARMING_UP);
     window_state(c);
     c->arg[0] = c->x; c->arg[1] = &r; c->arg[2] = &c->u_last; c->arg[3] = c->weights;
-    c->arg[4] = c->z;
-    c->res[0] = c->z_out; c->res[1] = &c->u_next;
+    c->res[0] = c->z_out; c->res[1] = &c->u_next; c->res[2] = &c->violation;
     t0 = wall_seconds();
-    flag = mpc_step(c->arg, c->res, c->iw, c->w, 0);
-    if (flag) {   /* qrqp can fail from a warm start that no longer fits: retry cold */
-        memset(c->z, 0, sizeof c->z);
-        flag = mpc_step(c->arg, c->res, c->iw, c->w, 0);
+    /* the solves of models/mpc.py SOLVE_ATTEMPTS in turn, until one succeeds */
+    for (i = 0, flag = 1; flag && i < N_ATTEMPTS; i++) {
+        c->arg[4] = ATTEMPT_WARM[i] ? c->z : c->z_cold;
+        c->arg[5] = &ATTEMPT_ROW_SCALE[2 * i];
+        c->arg[6] = &ATTEMPT_LAM_BOUNDS[i];
+        flag = mpc_step(c->arg, c->res, c->iw, c->w, 0) || !(c->violation <= FEASIBILITY_TOL);
     }
     c->real[VR_solve_time] = wall_seconds() - t0;
     for (i = 0; i < NZ; i++) finite = finite && isfinite(c->z_out[i]);
