@@ -43,6 +43,8 @@ value to zero at the rate limit and `status` says why.
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import time
 from dataclasses import dataclass
@@ -86,13 +88,37 @@ class SolveAttempt(NamedTuple):
 # no (more than full) support. Measured on 1189 steps whose warm solve failed (clean and
 # noisy sensor, r_move 1e-5 to 1e-4, references -3 to -4.9 N*m, replayed): the 2nd
 # attempt solves 1151, all six 1182, each equal to qpOASES's solution within 1e-12 N.
-# The C controller tries the same list (mpc_config.h).
-SOLVE_ATTEMPTS = (SolveAttempt(True, 1.0, 1.0, ""), SolveAttempt(False, 1 / 150, 1 / 30, "lower"),
-                  SolveAttempt(False, 1 / 150, 1 / 30, "upper"), SolveAttempt(False, 1.0, 1.0, ""),
+# While the support stays saturated the warm solve fails at every step (~50 iterations
+# lost), so after a step whose whole plan lay on the lower (upper) bounds the next one
+# starts with that active set (FIRST_ATTEMPT), then goes through the list as usual.
+# The C controller tries the same list in the same order (mpc_config.h).
+WARM = SolveAttempt(True, 1.0, 1.0, "")
+LOWER_ACTIVE = SolveAttempt(False, 1 / 150, 1 / 30, "lower")
+UPPER_ACTIVE = SolveAttempt(False, 1 / 150, 1 / 30, "upper")
+SOLVE_ATTEMPTS = (WARM, LOWER_ACTIVE, UPPER_ACTIVE, SolveAttempt(False, 1.0, 1.0, ""),
                   SolveAttempt(False, 1 / 150, 1 / 30, ""), SolveAttempt(False, 1.0, 1.0, "lower"))
-QP_MAX_ITER = 50   # per attempt: bounds a failing step's time (nominal solves take 1-3 iterations)
+# index of the first attempt, by the previous solution's `saturated` output (-1, 0, +1)
+FIRST_ATTEMPT = {-1: SOLVE_ATTEMPTS.index(LOWER_ACTIVE), 0: 0, 1: SOLVE_ATTEMPTS.index(UPPER_ACTIVE)}
+
+
+def attempt_order(first: int) -> tuple[int, ...]:
+    """The attempts' indices in the order tried: `first`, then the others in list order."""
+    return (first,) + tuple(i for i in range(len(SOLVE_ATTEMPTS)) if i != first)
+QP_MAX_ITER = 30   # per attempt: bounds a failing step's time (nominal solves take 1-3 iterations; on the
+                   # 1189 steps above, 30 solve as many as 50, 20 five fewer)
+
 FEASIBILITY_TOL = 1e-5   # N, N*m: a solution may violate its constraints by this much (qrqp's 1e-8 on
                          # rows weighted down to 1/150, and rounding)
+
+
+class _Discard(io.TextIOBase):
+    """A text stream that drops what is written (casadi's report of a failed attempt)."""
+
+    def write(self, text: str) -> int:
+        return len(text)
+
+
+_DISCARD = _Discard()
 
 
 def binomial_kernel(m: int) -> list[float]:
@@ -354,10 +380,14 @@ class SurrogateMPC:
         lba0 = ca.vertcat(-du - dc[1:, 0], -ca.inf * ca.DM.ones(ns), y_lo - ys)
         uba0 = ca.vertcat(du - dc[1:, 0], y_hi - ys, ca.inf * ca.DM.ones(ns))
         violation = ca.mmax(ca.vertcat(lba0 - a_v, a_v - uba0, (lbx - v) * scale, (v - ubx) * scale))
+        # -1 (+1): every move on its lower (upper) bound, the support saturated over the horizon
+        on_lower = ca.mmax(ca.fabs(v[:nm] - lbx[:nm])) * f <= FEASIBILITY_TOL
+        on_upper = ca.mmax(ca.fabs(v[:nm] - ubx[:nm])) * f <= FEASIBILITY_TOL
+        saturated = on_upper - on_lower * (1 - on_upper)
         self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0, row_scale, lam_bounds],
-                                    [z, c[0] + z[0], violation],
+                                    [z, c[0] + z[0], violation, saturated],
                                     ["x", "r", "u_prev", "w", "z0", "row_scale", "lam_bounds"],
-                                    ["z", "u_next", "violation"])
+                                    ["z", "u_next", "violation", "saturated"])
         s = self.s
         self.du_max = s.rate_limit * self.dt             # N per sample
         self.weights = np.array([s.q_track, s.r_move, s.F_cap, self.du_max, s.y_min, s.y_max, s.w_slack,
@@ -369,6 +399,7 @@ class SurrogateMPC:
         self.u_last = 0.0
         self.z = np.zeros(nm + 1)
         self._cold = np.zeros(nm + 1)
+        self._first = 0                 # the attempt tried first (FIRST_ATTEMPT)
         self.status = MpcStatus.WARMING_UP
         self.solve_time = 0.0
 
@@ -376,6 +407,7 @@ class SurrogateMPC:
         self.status = status
         self.u_last = max(0.0, self.u_last - self.du_max)
         self.z[:] = 0.0            # warm start of the next solve: no correction
+        self._first = 0
         return self.u_last
 
     def step(self, x: np.ndarray | None, r: float) -> float:
@@ -386,17 +418,24 @@ class SurrogateMPC:
         if not (math.isfinite(r) and np.all(np.isfinite(x))):
             return self._ramp_down(MpcStatus.INPUT_NOT_FINITE)
         t0 = time.perf_counter()
-        for a in SOLVE_ATTEMPTS:
-            try:
-                z, u_next, violation = self.function(x, r, self.u_last, self.weights, self.z if a.warm else self._cold,
-                                                     (a.rate_row_weight, a.soft_row_weight), a.lam_bounds)
-            except RuntimeError:
-                continue
-            if float(violation) <= FEASIBILITY_TOL:
-                break
-        else:
-            self.solve_time = time.perf_counter() - t0
-            return self._ramp_down(MpcStatus.SOLVER_FAILED)
+        # casadi prints the whole QP to sys.stderr when a solve fails; a failed attempt is
+        # expected (the next one usually solves) and the status says when all failed
+        with contextlib.redirect_stderr(_DISCARD):
+            for i in attempt_order(self._first):
+                a = SOLVE_ATTEMPTS[i]
+                try:
+                    z, u_next, violation, saturated = self.function(x, r, self.u_last, self.weights,
+                                                                    self.z if a.warm else self._cold,
+                                                                    (a.rate_row_weight, a.soft_row_weight),
+                                                                    a.lam_bounds)
+                except RuntimeError:
+                    continue
+                if float(violation) <= FEASIBILITY_TOL:
+                    break
+            else:
+                self.solve_time = time.perf_counter() - t0
+                return self._ramp_down(MpcStatus.SOLVER_FAILED)
+        self._first = FIRST_ATTEMPT[int(float(saturated))]
         z, u_next = np.asarray(z).ravel(), float(u_next)
         self.solve_time = time.perf_counter() - t0
         if not (np.all(np.isfinite(z)) and math.isfinite(u_next)):

@@ -85,25 +85,34 @@ def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, mod
 
 
 @pytest.mark.parametrize("r, F_end", [(20.0, 0.0), (-60.0, 150.0)])
-def test_unreachable_reference_saturates_without_solver_failure(project_fmus, r, F_end):
+def test_unreachable_reference_saturates_without_solver_failure(project_fmus, capsys, r, F_end):
     """Plant = the default surrogate at rest, a reference the support cannot reach (above
     the unsupported torque: it would need pulling; below what F_cap gives): the command
     goes to the limit and stays there, every QP solved (status OK at every sample). With
     the force's bounds active on every move the QP is degenerate; qrqp failed on it from
     a warm and a cold start alike (the command then ramps to zero) before the first rate
-    row became a bound and SOLVE_ATTEMPTS was added."""
+    row became a bound and SOLVE_ATTEMPTS was added. The warm solves that fail on the way
+    leave no trace on stderr (casadi prints the whole QP for each). Once saturated, each
+    step starts from the saturated active set and solves with its first attempt."""
     model = load_model(MODEL)
     # soft output bounds out of the way: with F_cap the torque would pass the default -30 N*m
     mpc = SurrogateMPC(model, MpcSettings(r_move=1e-5, r_period=1e-4, y_min=-100.0))
+    solve, attempts = mpc.function, []
+    mpc.function = lambda *args: attempts.append(1) or solve(*args)
     A, B = model._A, model.B[:, 0]
+    P = model.window.period
     x, u_applied, us = np.zeros(model.nx), 0.0, []
-    for k in range(3 * model.window.period):
+    for k in range(3 * P):
+        if k == 2 * P:
+            attempts.clear()
         u_next = mpc.step(x, r)
         assert mpc.status == MpcStatus.OK, (k, mpc.status)
         x = A @ x + B * (u_applied - model.u_offset[0])
         u_applied = u_next
         us.append(u_next)
-    assert np.all(np.array(us[-model.window.period:]) == F_end)
+    assert np.all(np.array(us[-P:]) == F_end)
+    assert len(attempts) == P                      # one solve per step in the last period
+    assert capsys.readouterr().err == ""
 
 
 def test_horizon_longer_than_the_period_is_refused(small_model):
