@@ -88,7 +88,7 @@ class SolveAttempt(NamedTuple):
 # no (more than full) support. Measured on 1189 steps whose warm solve failed (clean and
 # noisy sensor, r_move 1e-5 to 1e-4, references -3 to -4.9 N*m, replayed): the 2nd
 # attempt solves 1151, all six 1182, each equal to qpOASES's solution within 1e-12 N.
-# While the support stays saturated the warm solve fails at every step (~50 iterations
+# While the support stays saturated the warm solve fails at every step (iterations
 # lost), so after a step whose whole plan lay on the lower (upper) bounds the next one
 # starts with that active set (FIRST_ATTEMPT), then goes through the list as usual.
 # The C controller tries the same list in the same order (mpc_config.h).
