@@ -33,9 +33,9 @@ PORTS = (
     input_port("M1_meas", 0.0, "N.m", "measured shoulder torque"),
     input_port("M1_ref", -3.0, "N.m", "shoulder torque reference (constant)"),
     output("F_cmd", "N", "support force command for the cobot, in [0, F_cap]"),
-    output("status", "", "0 ok, 1 warming up (window not yet full), 2 solver failed, 3 input not finite",
-           start=1),
-    output("solve_time", "s", "wall time of the last MPC solve"),
+    output("status", "", "0 ok, 1 warming up (window not yet full), 2 every QP solve attempt failed, "
+                         "3 input not finite (2, 3: the command ramps to zero)", start=1),
+    output("solve_time", "s", "wall time of the last MPC step's QP solves (all attempts)"),
 )
 
 
