@@ -256,6 +256,28 @@ def test_python_and_c_controllers_give_the_same_commands(project_fmus, tmp_path)
     assert s_py["metrics"]["M1_std_Nm"] < 0.1 * 6.0
 
 
+def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus):
+    """Fed the identification run's measured torque (open loop) with M1_ref = -3 N*m and
+    r_move = 1e-5, the support saturates and the warm solve often fails: measured in
+    Python, 47 % of the 849 solves need fallback attempts (2-6) and 10 fail altogether.
+    Both controller FMUs give the same commands (1e-6 N) and statuses over these 15 s:
+    ControllerC tries the same attempts in the same order, with the same checks."""
+    from fmpy.util import read_csv
+    from harness import FmuHarness
+    m1 = read_csv(ROOT / "build" / "models" / "sysid" / "results.csv")["Task.M1_meas"][:15000]
+    runs = {}
+    for fmu in ("Controller", "ControllerC"):
+        dut = FmuHarness(project_fmus / f"{fmu}.fmu", ["M1_meas"], ["F_cmd", "status"],
+                         {"M1_ref": -3.0, "r_move": 1e-5}, stop=20.0)
+        outs = [dut.step(1e-3, M1_meas=float(y)) for y in m1]
+        dut.close()
+        runs[fmu] = (np.array([o["F_cmd"] for o in outs]), np.array([o["status"] for o in outs]))
+    (F_py, s_py), (F_c, s_c) = runs["Controller"], runs["ControllerC"]
+    assert np.max(np.abs(F_py - F_c)) <= 1e-6
+    assert np.array_equal(s_py, s_c)
+    assert 2 in s_py                       # the path where every attempt fails is covered too
+
+
 def test_clean_sensor_mpc_learns_below_the_blocked_plan_floor(project_fmus, tmp_path):
     """`mpc` without sensor noise (ControllerC, tuned for a clean sensor: r_move 1e-5,
     r_period 3e-4): deciding corrections to last period's commands, the MPC learns the
