@@ -67,6 +67,7 @@ class MpcStatus(IntEnum):
 
 MAX_MEMORY_SMOOTHING = 16   # samples: the C controller's fixed kernel buffer
 
+
 class SolveAttempt(NamedTuple):
     """One way of starting qrqp on the step's QP (see SOLVE_ATTEMPTS)."""
     warm: bool                  # from the previous solution (else from no correction)
@@ -99,16 +100,15 @@ SOLVE_ATTEMPTS = (WARM, LOWER_ACTIVE, UPPER_ACTIVE, SolveAttempt(False, 1.0, 1.0
                   SolveAttempt(False, 1 / 150, 1 / 30, ""), SolveAttempt(False, 1.0, 1.0, "lower"))
 # index of the first attempt, by the previous solution's `saturated` output (-1, 0, +1)
 FIRST_ATTEMPT = {-1: SOLVE_ATTEMPTS.index(LOWER_ACTIVE), 0: 0, 1: SOLVE_ATTEMPTS.index(UPPER_ACTIVE)}
+QP_MAX_ITER = 30   # per attempt: bounds a failing step's time (nominal solves take 1-3 iterations; on the
+                   # 1189 steps above, 30 solve as many as 50, 20 five fewer)
+FEASIBILITY_TOL = 1e-5   # N, N*m: a solution may violate its constraints by this much (qrqp's 1e-8 on
+                         # rows weighted down to 1/150, and rounding)
 
 
 def attempt_order(first: int) -> tuple[int, ...]:
     """The attempts' indices in the order tried: `first`, then the others in list order."""
     return (first,) + tuple(i for i in range(len(SOLVE_ATTEMPTS)) if i != first)
-QP_MAX_ITER = 30   # per attempt: bounds a failing step's time (nominal solves take 1-3 iterations; on the
-                   # 1189 steps above, 30 solve as many as 50, 20 five fewer)
-
-FEASIBILITY_TOL = 1e-5   # N, N*m: a solution may violate its constraints by this much (qrqp's 1e-8 on
-                         # rows weighted down to 1/150, and rounding)
 
 
 class _Discard(io.TextIOBase):
