@@ -70,10 +70,11 @@ MAX_MEMORY_SMOOTHING = 16   # samples: the C controller's fixed kernel buffer
 
 class SolveAttempt(NamedTuple):
     """One way of starting qrqp on the step's QP (see SOLVE_ATTEMPTS)."""
-    warm: bool                  # from the previous solution (else from no correction)
+    warm: bool                  # from the previous solution and its active bounds (else from no correction)
     rate_row_weight: float      # the rate rows and the soft-bound rows scaled by these:
     soft_row_weight: float      # the same QP, other choices of qrqp
-    active_bounds: str          # the force's bounds in the initial active set: "lower", "upper" or ""
+    active_bounds: str          # cold starts: the force's bounds in the initial active set,
+                                # "lower", "upper" or "" (none)
 
     @property
     def lam_bounds(self) -> float:
@@ -86,12 +87,11 @@ class SolveAttempt(NamedTuple):
 # same moves, as when the support saturates at 0) it can cycle or stall with a singular
 # KKT system. Rows weighted down let it add the bounds first, and an initial active set
 # of the lower (upper) bounds is the solution whenever the reference asks for less than
-# no (more than full) support. Measured on 1189 steps whose warm solve failed (clean and
-# noisy sensor, r_move 1e-5 to 1e-4, references -3 to -4.9 N*m, replayed): the 2nd
-# attempt solves 1151, all six 1182, each equal to qpOASES's solution within 1e-12 N.
-# While the support stays saturated the warm solve fails at every step (iterations
-# lost), so after a step whose whole plan lay on the lower (upper) bounds the next one
-# starts with that active set (FIRST_ATTEMPT), then goes through the list as usual.
+# no (more than full) support. bench/bench_mpc_solver.py (30 s of the identification
+# torque replayed open loop): with the default tuning 7.7 % of the steps need a fallback
+# and none fails; with r_move 1e-5, 17 % and 2.2 % (qpOASES solves those); every
+# solution equals qpOASES's within 2e-12 N. After a step whose whole plan lay on the
+# lower (upper) bounds the next one starts with that active set (FIRST_ATTEMPT).
 # The C controller tries the same list in the same order (mpc_config.h).
 WARM = SolveAttempt(True, 1.0, 1.0, "")
 LOWER_ACTIVE = SolveAttempt(False, 1 / 150, 1 / 30, "lower")
@@ -303,7 +303,7 @@ class SurrogateMPC:
         ns = len(self.soft_rows)
         z0 = ca.MX.sym("z0", nz)                         # warm start: the previous solution
         row_scale = ca.MX.sym("row_scale", 2)            # weights of the rate rows and the soft rows (SolveAttempt)
-        lam_bounds = ca.MX.sym("lam_bounds")             # initial multiplier of the force's bounds (SolveAttempt)
+        lam_bounds = ca.MX.sym("lam_bounds", nm)         # initial multipliers of the moves' bounds: < 0 lower, > 0 upper active
         q, rm, F_cap, du, y_lo, y_hi, ws, wl, rp = (w[i] for i in range(9))
         u_off = float(self.model.u_offset[0])
         # baseline plan c (physical N): c = S x + base_prev u_prev + c_off
@@ -360,17 +360,20 @@ class SurrogateMPC:
         qp = ca.conic("mpc_qp", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
                       {"print_iter": False, "print_header": False, "print_info": False, "print_problem": False,
                        "error_on_fail": True, "max_iter": QP_MAX_ITER})
-        # warm start: the previous solution, and as initial active set the slack's bound s >= 0
-        # (multiplier -w_l1: the soft bounds hardly ever bind), in fallbacks also the force's
-        # lower or upper bounds (lam_bounds < 0 or > 0). The previous multipliers as active set
-        # made rare solves take 20-70 iterations, the bounds moving with the baseline (p99
-        # 1.7 ms against 0.46 ms, on the surrogate in closed loop); an empty one costs an
-        # iteration more in every solve. qrqp takes start point and active set as given, so
-        # they must agree (bounds active but the moves elsewhere: it reported success at
-        # once, wrongly): the moves start on the bounds made active, the slack at s = 0
-        v0 = ca.if_else(lam_bounds < 0, lbx[:nm], ca.if_else(lam_bounds > 0, ubx[:nm], z0[:nm] / f))
+        # initial active set: the slack's bound s >= 0 (multiplier -w_l1: the soft bounds hardly
+        # ever bind) and the moves' bounds given by lam_bounds (< 0 lower, > 0 upper active):
+        # warm, those active in the previous solution (its multipliers' signs, output
+        # `active`); in fallbacks all lower, all upper or none. Warm with the slack's bound
+        # only, 20 % of the steps needed a fallback on the replayed identification torque,
+        # with the previous bounds 8 % (bench/bench_mpc_solver.py; the rows' multipliers as
+        # well made rare solves take 20-70 iterations, before the first rate row became a
+        # bound). qrqp takes start point and active set as given, so they must agree (bounds
+        # active but the moves elsewhere: it reported success at once, wrongly): the moves
+        # start on the bounds made active, the others at z0, the slack at s = 0
+        on_lo, on_hi = lam_bounds < 0, lam_bounds > 0
+        v0 = on_lo * lbx[:nm] + on_hi * ubx[:nm] + (1 - on_lo - on_hi) * z0[:nm] / f
         sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=ca.vertcat(v0, 0.0),
-                 lam_x0=ca.vertcat(lam_bounds * ca.DM.ones(nm), -wl))
+                 lam_x0=ca.vertcat(lam_bounds, -wl))
         z = sol["x"] * scale
         # qrqp has reported success at points that violate the constraints (by up to 29 N, in
         # ~0.5 % of the fallback solves measured): the step checks its own solution, in N
@@ -384,10 +387,15 @@ class SurrogateMPC:
         on_lower = ca.mmax(ca.fabs(v[:nm] - lbx[:nm])) * f <= FEASIBILITY_TOL
         on_upper = ca.mmax(ca.fabs(v[:nm] - ubx[:nm])) * f <= FEASIBILITY_TOL
         saturated = on_upper - on_lower * (1 - on_upper)
+        # the QP itself (unweighted rows, scaled variables v = z / scale), for checking a solve
+        # against another QP solver (bench/bench_mpc_solver.py); not code-generated
+        self.qp_data = ca.Function("mpc_qp_data", [x, r, u_prev, w],
+                                   [H, g, ca.vertcat(a_rate, a_soft), lba0, uba0, lbx, ubx],
+                                   ["x", "r", "u_prev", "w"], ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
         self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0, row_scale, lam_bounds],
-                                    [z, c[0] + z[0], violation, saturated],
+                                    [z, c[0] + z[0], violation, saturated, ca.sign(sol["lam_x"][:nm])],
                                     ["x", "r", "u_prev", "w", "z0", "row_scale", "lam_bounds"],
-                                    ["z", "u_next", "violation", "saturated"])
+                                    ["z", "u_next", "violation", "saturated", "active"])
         s = self.s
         self.du_max = s.rate_limit * self.dt             # N per sample
         self.weights = np.array([s.q_track, s.r_move, s.F_cap, self.du_max, s.y_min, s.y_max, s.w_slack,
@@ -400,6 +408,8 @@ class SurrogateMPC:
         self.z = np.zeros(nm + 1)
         self._cold = np.zeros(nm + 1)
         self._first = 0                 # the attempt tried first (FIRST_ATTEMPT)
+        self._ones = np.ones(nm)
+        self._active = np.zeros(nm)     # the previous solution's active bounds (sign of their multipliers)
         self.status = MpcStatus.WARMING_UP
         self.solve_time = 0.0
 
@@ -408,6 +418,7 @@ class SurrogateMPC:
         self.u_last = max(0.0, self.u_last - self.du_max)
         self.z[:] = 0.0            # warm start of the next solve: no correction
         self._first = 0
+        self._active = np.zeros(self.n_moves)
         return self.u_last
 
     def step(self, x: np.ndarray | None, r: float) -> float:
@@ -424,10 +435,9 @@ class SurrogateMPC:
             for i in attempt_order(self._first):
                 a = SOLVE_ATTEMPTS[i]
                 try:
-                    z, u_next, violation, saturated = self.function(x, r, self.u_last, self.weights,
-                                                                    self.z if a.warm else self._cold,
-                                                                    (a.rate_row_weight, a.soft_row_weight),
-                                                                    a.lam_bounds)
+                    z, u_next, violation, saturated, active = self.function(
+                        x, r, self.u_last, self.weights, self.z if a.warm else self._cold,
+                        (a.rate_row_weight, a.soft_row_weight), self._active if a.warm else a.lam_bounds * self._ones)
                 except RuntimeError:
                     continue
                 if float(violation) <= FEASIBILITY_TOL:
@@ -436,6 +446,7 @@ class SurrogateMPC:
                 self.solve_time = time.perf_counter() - t0
                 return self._ramp_down(MpcStatus.SOLVER_FAILED)
         self._first = FIRST_ATTEMPT[int(float(saturated))]
+        self._active = np.asarray(active).ravel()
         z, u_next = np.asarray(z).ravel(), float(u_next)
         self.solve_time = time.perf_counter() - t0
         if not (np.all(np.isfinite(z)) and math.isfinite(u_next)):

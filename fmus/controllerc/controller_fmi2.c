@@ -70,6 +70,9 @@ typedef struct {
     double violation;            /* the largest constraint violation of the QP's solution (N, N*m) */
     double saturated;            /* -1 (+1): the whole plan on the force's lower (upper) bounds */
     int first;                   /* the attempt tried first (models/mpc.py FIRST_ATTEMPT) */
+    double active[N_MOVES];      /* the previous solution's active bounds: -1 lower, +1 upper, 0 none */
+    double active_out[N_MOVES];  /* the new solution's */
+    double lam_start[N_MOVES];   /* the initial active set of the attempt being tried */
     double u_last, weights[9];   /* the QP's parameter vector w, as models/mpc.py */
     const casadi_real **arg;
     casadi_real **res;
@@ -147,6 +150,7 @@ static void reset_state(Instance *c, double t0) {
     c->y.n = 0; c->y.head = HISTORY - 1; c->u.n = 0; c->u.head = HISTORY - 1;
     c->u_last = 0.0;
     memset(c->z, 0, sizeof c->z);
+    memset(c->active, 0, sizeof c->active);
     c->first = 0;
     c->status = STATUS_WARMING_UP;
     c->real[VR_F_cmd] = 0.0; c->real[VR_solve_time] = 0.0; c->integer[VR_status] = STATUS_WARMING_UP;
@@ -360,25 +364,28 @@ static double ramp_down(Instance *c, int status) {
     c->status = status;
     c->u_last = fmax(0.0, c->u_last - c->weights[3]);     /* weights[3]: the rate limit per sample */
     for (i = 0; i < NZ; i++) c->z[i] = 0.0;         /* warm start of the next solve: no correction */
+    for (i = 0; i < N_MOVES; i++) c->active[i] = 0.0;
     c->first = 0;
     return c->u_last;
 }
 
 static double mpc_decide(Instance *c, double r) {
     double du, u, t0;
-    int i, n, flag, finite = 1;
+    int i, j, n, flag, finite = 1;
     if (c->y.n < HISTORY || c->u.n < HISTORY)       /* warming up: the window is not full yet */
         return ramp_down(c, STATUS_WARMING_UP);
     window_state(c);
     c->arg[0] = c->x; c->arg[1] = &r; c->arg[2] = &c->u_last; c->arg[3] = c->weights;
     c->res[0] = c->z_out; c->res[1] = &c->u_next; c->res[2] = &c->violation; c->res[3] = &c->saturated;
+    c->res[4] = c->active_out;
+    c->arg[6] = c->lam_start;
     t0 = wall_seconds();
     /* the solves of models/mpc.py SOLVE_ATTEMPTS until one succeeds, in attempt_order(first) */
     for (n = 0, flag = 1; flag && n < N_ATTEMPTS; n++) {
         i = n == 0 ? c->first : (n - 1 < c->first ? n - 1 : n);
         c->arg[4] = ATTEMPT_WARM[i] ? c->z : c->z_cold;
         c->arg[5] = &ATTEMPT_ROW_SCALE[2 * i];
-        c->arg[6] = &ATTEMPT_LAM_BOUNDS[i];
+        for (j = 0; j < N_MOVES; j++) c->lam_start[j] = ATTEMPT_WARM[i] ? c->active[j] : ATTEMPT_LAM_BOUNDS[i];
         flag = mpc_step(c->arg, c->res, c->iw, c->w, 0) || !(c->violation <= FEASIBILITY_TOL);
     }
     c->real[VR_solve_time] = wall_seconds() - t0;
@@ -386,6 +393,7 @@ static double mpc_decide(Instance *c, double r) {
     finite = finite && isfinite(c->u_next);
     if (flag || !finite) return ramp_down(c, STATUS_SOLVER_FAILED);
     memcpy(c->z, c->z_out, sizeof c->z);
+    memcpy(c->active, c->active_out, sizeof c->active);
     c->first = c->saturated < -0.5 ? FIRST_ATTEMPT_SATURATED_LOW : c->saturated > 0.5 ? FIRST_ATTEMPT_SATURATED_HIGH : 0;
     c->status = STATUS_OK;
     du = c->weights[3];
