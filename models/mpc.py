@@ -89,15 +89,16 @@ class SolveAttempt(NamedTuple):
 # of the lower (upper) bounds is the solution whenever the reference asks for less than
 # no (more than full) support. bench/bench_mpc_solver.py (30 s of the identification
 # torque replayed open loop): with the default tuning 7.7 % of the steps need a fallback
-# and none fails; with r_move 1e-5, 17 % and 2.2 % (qpOASES solves those); every
-# solution equals qpOASES's within 2e-12 N. After a step whose whole plan lay on the
+# and none fails; with r_move 1e-5, 17 % and 1.0 % (qpOASES solves those); every
+# solution equals qpOASES's within 3e-12 N. After a step whose whole plan lay on the
 # lower (upper) bounds the next one starts with that active set (FIRST_ATTEMPT).
 # The C controller tries the same list in the same order (mpc_config.h).
 WARM = SolveAttempt(True, 1.0, 1.0, "")
 LOWER_ACTIVE = SolveAttempt(False, 1 / 150, 1 / 30, "lower")
 UPPER_ACTIVE = SolveAttempt(False, 1 / 150, 1 / 30, "upper")
 SOLVE_ATTEMPTS = (WARM, LOWER_ACTIVE, UPPER_ACTIVE, SolveAttempt(False, 1.0, 1.0, ""),
-                  SolveAttempt(False, 1 / 150, 1 / 30, ""), SolveAttempt(False, 1.0, 1.0, "lower"))
+                  SolveAttempt(False, 1 / 150, 1 / 30, ""), SolveAttempt(False, 1.0, 1.0, "lower"),
+                  SolveAttempt(True, 1 / 1000, 1 / 150, ""))   # solved 57 of 85 steps all the others failed
 # index of the first attempt, by the previous solution's `saturated` output (-1, 0, +1)
 FIRST_ATTEMPT = {-1: SOLVE_ATTEMPTS.index(LOWER_ACTIVE), 0: 0, 1: SOLVE_ATTEMPTS.index(UPPER_ACTIVE)}
 QP_MAX_ITER = 30   # per attempt: bounds a failing step's time (nominal solves take 1-3 iterations; on the
