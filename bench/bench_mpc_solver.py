@@ -90,7 +90,7 @@ def replay(m1: np.ndarray, settings: MpcSettings, ref: float) -> dict:
         times.append(mpc.solve_time)
         if failed:
             failed_solvable += reference.solve(x, r, u_prev) is not None
-        elif (calls[0] > 1 or len(times) % 10 == 0):
+        elif calls[0] > 1 or len(times) % 10 == 0:
             z_ref = reference.solve(x, r, u_prev)
             if z_ref is None:
                 unsolved_reference += 1

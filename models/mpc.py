@@ -341,12 +341,14 @@ class SurrogateMPC:
         # rate rows for the jumps into blocks 1.. (D dU_b + dc); the first jump, from the command
         # applied now, involves dU_0 alone: it narrows dU_0's bounds instead of being a row
         # parallel to them (with both active qrqp's KKT is singular and the solve fails)
-        a_rate = ca.DM(np.c_[f * D[1:], np.zeros((nm - 1, 1))])
-        a_soft = ca.DM(np.block([[Gsoft, -np.ones((ns, 1))], [Gsoft, np.ones((ns, 1))]]))
-        A = ca.vertcat(row_scale[0] * a_rate, row_scale[1] * a_soft)
         # within a block U moves as the baseline does (last period's commands kept the limit)
-        lba = ca.vertcat(row_scale[0] * (-du - dc[1:, 0]), -ca.inf * ca.DM.ones(ns), row_scale[1] * (y_lo - ys))
-        uba = ca.vertcat(row_scale[0] * (du - dc[1:, 0]), row_scale[1] * (y_hi - ys), ca.inf * ca.DM.ones(ns))
+        A0 = ca.DM(np.block([[f * D[1:], np.zeros((nm - 1, 1))],
+                             [Gsoft, -np.ones((ns, 1))], [Gsoft, np.ones((ns, 1))]]))
+        lba0 = ca.vertcat(-du - dc[1:, 0], -ca.inf * ca.DM.ones(ns), y_lo - ys)
+        uba0 = ca.vertcat(du - dc[1:, 0], y_hi - ys, ca.inf * ca.DM.ones(ns))
+        # the rows as qrqp gets them: rate rows and soft rows weighted by row_scale
+        weight = ca.diag(ca.vertcat(ca.repmat(row_scale[0], nm - 1, 1), ca.repmat(row_scale[1], 2 * ns, 1)))
+        A, lba, uba = ca.mtimes(weight, A0), ca.mtimes(weight, lba0), ca.mtimes(weight, uba0)
         # 0 <= c_i + dU_j <= F_cap at every sample i of block j
         ends = first[1:] + [N]
         lo = [-c[first[j]] for j in range(nm)]
@@ -380,9 +382,7 @@ class SurrogateMPC:
         # ~0.5 % of the fallback solves measured): the step checks its own solution, in N
         # for the bounds and rate rows and N*m for the soft rows, unweighted
         v = sol["x"]
-        a_v = ca.mtimes(ca.vertcat(a_rate, a_soft), v)
-        lba0 = ca.vertcat(-du - dc[1:, 0], -ca.inf * ca.DM.ones(ns), y_lo - ys)
-        uba0 = ca.vertcat(du - dc[1:, 0], y_hi - ys, ca.inf * ca.DM.ones(ns))
+        a_v = ca.mtimes(A0, v)
         violation = ca.mmax(ca.vertcat(lba0 - a_v, a_v - uba0, (lbx - v) * scale, (v - ubx) * scale))
         # -1 (+1): every move on its lower (upper) bound, the support saturated over the horizon
         on_lower = ca.mmax(ca.fabs(v[:nm] - lbx[:nm])) * f <= FEASIBILITY_TOL
@@ -391,7 +391,7 @@ class SurrogateMPC:
         # the QP itself (unweighted rows, scaled variables v = z / scale), for checking a solve
         # against another QP solver (bench/bench_mpc_solver.py); not code-generated
         self.qp_data = ca.Function("mpc_qp_data", [x, r, u_prev, w],
-                                   [H, g, ca.vertcat(a_rate, a_soft), lba0, uba0, lbx, ubx],
+                                   [H, g, A0, lba0, uba0, lbx, ubx],
                                    ["x", "r", "u_prev", "w"], ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
         self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0, row_scale, lam_bounds],
                                     [z, c[0] + z[0], violation, saturated, ca.sign(sol["lam_x"][:nm])],
@@ -409,7 +409,6 @@ class SurrogateMPC:
         self.z = np.zeros(nm + 1)
         self._cold = np.zeros(nm + 1)
         self._first = 0                 # the attempt tried first (FIRST_ATTEMPT)
-        self._ones = np.ones(nm)
         self._active = np.zeros(nm)     # the previous solution's active bounds (sign of their multipliers)
         self.status = MpcStatus.WARMING_UP
         self.solve_time = 0.0
@@ -419,7 +418,7 @@ class SurrogateMPC:
         self.u_last = max(0.0, self.u_last - self.du_max)
         self.z[:] = 0.0            # warm start of the next solve: no correction
         self._first = 0
-        self._active = np.zeros(self.n_moves)
+        self._active[:] = 0.0
         return self.u_last
 
     def step(self, x: np.ndarray | None, r: float) -> float:
@@ -438,7 +437,7 @@ class SurrogateMPC:
                 try:
                     z, u_next, violation, saturated, active = self.function(
                         x, r, self.u_last, self.weights, self.z if a.warm else self._cold,
-                        (a.rate_row_weight, a.soft_row_weight), self._active if a.warm else a.lam_bounds * self._ones)
+                        (a.rate_row_weight, a.soft_row_weight), self._active if a.warm else np.full(self.n_moves, a.lam_bounds))
                 except RuntimeError:
                     continue
                 if float(violation) <= FEASIBILITY_TOL:
