@@ -26,7 +26,8 @@ commands did, which kept the rate limit. The MPC is a repetitive controller
 that learns: repeating last period's commands costs no period term, and
 r_period sets how fast (and how much measurement noise) the command changes
 from one period to the next; r_move penalises sample-to-sample moves (it also
-penalises the moves a periodic command needs, a small floor). Deciding
+penalises the moves a periodic command needs, a floor: 0.017 N*m at the default
+r_move without sensor noise, docs/models/mpc.md). Deciding
 corrections to last period's commands, rather than a plan of blocked absolute
 commands, lets the plan follow last period's shape inside the blocks: the
 earlier form (U = M U_b, period term |M U_b - u_P|^2) could not, which left a
