@@ -30,10 +30,14 @@ PORTS = (
     parameter("blocking", BLOCKINGS.index(S.blocking), "", "move blocking: 0 uniform, 1 growing (short moves first)"),
     parameter("memory_smoothing", S.memory_smoothing, "",
               "half-width (samples) of the low-pass on last period's measurements and commands; 0 = raw"),
+    parameter("warmup_gain", S.warmup_gain, "N/(N.m.s)",
+              "integral gain of the feedback on M1_meas - M1_ref that commands until the MPC's window is full; "
+              "0 = F_cmd 0 until then"),
     input_port("M1_meas", 0.0, "N.m", "measured shoulder torque"),
     input_port("M1_ref", -3.0, "N.m", "shoulder torque reference (constant)"),
     output("F_cmd", "N", "support force command for the cobot, in [0, F_cap]"),
-    output("status", "", "0 ok, 1 warming up (window not yet full), 2 every QP solve attempt failed, "
+    output("status", "", "0 ok, 1 warming up (window not yet full: the warm-up feedback commands), "
+                         "2 every QP solve attempt failed, "
                          "3 input not finite (2, 3: the command ramps to zero)", start=1),
     output("solve_time", "s", "wall time of the last MPC step's QP solves (all attempts)"),
 )
@@ -44,7 +48,7 @@ def settings_from(values, idx) -> MpcSettings:
     return MpcSettings(horizon=v[i.horizon], n_moves=v[i.n_moves], q_track=v[i.q_track], r_move=v[i.r_move],
                        r_period=v[i.r_period], F_cap=v[i.F_cap], rate_limit=v[i.rate_limit], y_min=v[i.M1_min],
                        y_max=v[i.M1_max], soft_points=v[i.soft_points], blocking=blocking_name(v[i.blocking]),
-                       memory_smoothing=v[i.memory_smoothing])
+                       memory_smoothing=v[i.memory_smoothing], warmup_gain=v[i.warmup_gain])
 
 
 def blocking_name(code: int) -> str:

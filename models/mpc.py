@@ -61,7 +61,7 @@ from .sysid.model import WindowModel
 
 class MpcStatus(IntEnum):
     OK = 0
-    WARMING_UP = 1        # not yet enough history for the model's window: command 0
+    WARMING_UP = 1        # not yet enough history for the model's window: the warm-up feedback commands
     SOLVER_FAILED = 2     # ramping the last safe command to zero
     INPUT_NOT_FINITE = 3  # ramping the last safe command to zero
 
@@ -176,6 +176,8 @@ class MpcSettings:
     blocking: str = "growing"    # "growing" (short moves first, longer towards the end) or "uniform"
     memory_smoothing: int = 0    # half-width m (samples) of the binomial low-pass on the periodic memory; 0 = raw
                                  # (> 0: the baseline is then not what was applied, a floor)
+    warmup_gain: float = 50.0    # N/(N*m*s), integral feedback on the measured torque until the window
+                                 # is full (crossover ~ a * gain = 10 rad/s); 0 = command 0 until then
 
     def check(self, dt: float) -> None:
         n = round(self.horizon / dt)
@@ -186,7 +188,7 @@ class MpcSettings:
         for name in ("q_track", "F_cap", "rate_limit"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("r_move", "r_period"):
+        for name in ("r_move", "r_period", "warmup_gain"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.y_min < self.y_max:
@@ -264,6 +266,9 @@ class SurrogateMPC:
         self.Gamma, self.block = Gamma, block
         self._baseline_terms(model.window.period)
         self.e_off = float(model.y_offset[0]) - Gamma @ np.full(N, float(model.u_offset[0]))
+        # the warm-up feedback pushes against the error as the surrogate says the command acts:
+        # minus the sign of its step response at the horizon's end (+1 here: the support lowers M1)
+        self.warmup_direction = -float(np.sign(Gamma[-1].sum()))
         self._build(Phi)
         self.reset()
 
@@ -417,9 +422,30 @@ class SurrogateMPC:
     def _ramp_down(self, status: MpcStatus) -> float:
         self.status = status
         self.u_last = max(0.0, self.u_last - self.du_max)
-        self.z[:] = 0.0            # warm start of the next solve: no correction
+        self._forget_solution()
+        return self.u_last
+
+    def _forget_solution(self) -> None:
+        """A step without a solve: the next solve starts with no correction, no active set."""
+        self.z[:] = 0.0
         self._first = 0
         self._active[:] = 0.0
+
+    def warm_up(self, y: float, r: float) -> float:
+        """Command for the next sample while the window is not full (the MPC has no state
+        yet): integral feedback on the measured torque y, u += d * warmup_gain * dt * (y - r),
+        d = warmup_direction, within the limits and the rate (which also keeps the integrator
+        from winding up).
+        Starting the support at once instead of after the window's 6.5 s gives the periodic
+        memory a supported period to learn from: M1 std over 12-60 s in `mpc` 0.043 ->
+        0.028 N*m, with a clean sensor 0.020 -> 0.006 (docs/models/mpc.md)."""
+        if not (math.isfinite(y) and math.isfinite(r)):
+            return self._ramp_down(MpcStatus.INPUT_NOT_FINITE)
+        self.status = MpcStatus.WARMING_UP
+        self._forget_solution()
+        du = self.du_max
+        u = self.u_last + self.warmup_direction * self.s.warmup_gain * self.dt * (y - r)
+        self.u_last = min(max(u, self.u_last - du, 0.0), self.u_last + du, self.s.F_cap)
         return self.u_last
 
     def step(self, x: np.ndarray | None, r: float) -> float:
@@ -554,10 +580,13 @@ class SampledMPC:
         self._sum, self._count, self._bad = 0.0, 0, False
         self._last_finite = mean
         self.history.push_output(mean)
+        x = None if bad else self.history.state()
         if bad:
             u = self.mpc._ramp_down(MpcStatus.INPUT_NOT_FINITE)
+        elif x is None:
+            u = self.mpc.warm_up(mean, r)
         else:
-            u = self.mpc.step(self.history.state(), r)
+            u = self.mpc.step(x, r)
         self.history.push_command(u)
         self.command = u
         return u

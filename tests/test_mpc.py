@@ -57,6 +57,36 @@ def test_never_outside_limits_or_faster_than_the_rate(small_model, ys, rs, F_cap
         u_prev = u
 
 
+def test_warm_up_feedback_holds_the_reference_on_a_static_plant(small_model):
+    """Until the window is full the MPC has no state; the warm-up integral feedback
+    commands. On a plant y = d - 0.2 u (the support lowers the torque, as the surrogate
+    says: warmup_direction +1) with a step of d at 0.5 s, y settles at the reference
+    (integral action: u_k+1 = 0.9 u_k + 0.5 (d - r) at gain 50, dt 10 ms; to 1e-9 N*m
+    after 5 s), every command within [0, F_cap] and the rate limit. SampledMPC uses it
+    for every sample before the window is full; with warmup_gain 0 the command stays 0."""
+    settings = MpcSettings(horizon=0.2, n_moves=5, warmup_gain=50.0, rate_limit=2000.0)
+    mpc = SurrogateMPC(small_model, settings)
+    assert mpc.warmup_direction == 1.0
+    dt, r, u, y = small_model.dt, -2.0, 0.0, 0.0
+    for k in range(500):
+        y = (3.0 if k * dt < 0.5 else 6.0) - 0.2 * u
+        u_next = mpc.warm_up(y, r)              # applied from the next sample
+        assert mpc.status == MpcStatus.WARMING_UP
+        assert 0.0 <= u_next <= settings.F_cap and abs(u_next - u) <= settings.rate_limit * dt * (1 + 1e-12)
+        u = u_next
+    assert abs(y - r) < 1e-9 and abs(u - (6.0 - r) / 0.2) < 1e-8
+    assert math.isfinite(mpc.warm_up(float("nan"), r)) and mpc.status == MpcStatus.INPUT_NOT_FINITE
+
+    sampled = SampledMPC(small_model, settings)
+    first = [sampled.step(k * dt, 3.0, r) for k in range(small_model.window.first)]
+    assert sampled.status == MpcStatus.WARMING_UP
+    assert np.allclose(first, 0.5 * 5.0 * np.arange(1, len(first) + 1))   # 50 * 0.01 * (3 - r) per sample
+    off = SampledMPC(small_model, MpcSettings(horizon=0.2, n_moves=5, warmup_gain=0.0))
+    assert all(off.step(k * dt, 3.0, r) == 0.0 for k in range(small_model.window.first))
+    with pytest.raises(ValueError, match="warmup_gain"):
+        MpcSettings(warmup_gain=-1.0).check(0.01)
+
+
 @pytest.mark.parametrize("model_source", ["small", "default"])
 def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, model_source):
     """Plant = model, started at rest (no task motion in the window): the torque follows
@@ -259,8 +289,8 @@ def test_python_and_c_controllers_give_the_same_commands(project_fmus, tmp_path)
 def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus):
     """Fed the identification run's measured torque (open loop) with M1_ref = -3 N*m and
     r_move = 1e-5, the support saturates and the warm solve often fails: measured in
-    Python (bench_mpc_solver.replay), 7.5 % of the 849 solves need fallback attempts
-    (2-7) and 2 fail altogether.
+    Python (bench_mpc_solver.replay), 8.2 % of the 849 solves need fallback attempts
+    (2-7) and 3 fail altogether.
     Both controller FMUs give the same commands (1e-6 N) and statuses over these 15 s:
     ControllerC tries the same attempts in the same order, with the same checks."""
     from fmpy.util import read_csv
@@ -322,7 +352,11 @@ def test_controller_c_sources(project_fmus, tmp_path):
     assert (unzip / "binaries" / "linux64" / "ControllerC.so").exists()
     res = fmpy.simulate_fmu(str(unzip), stop_time=0.5, step_size=0.001, output_interval=0.01,
                             start_values={"M1_ref": -4.0})
-    assert np.all(res["F_cmd"] == 0.0) and np.all(res["status"] == 1)   # warming up: 6.5 s of history needed
+    # warming up (6.5 s of history needed): the integral feedback on M1_meas (0) - M1_ref (-4)
+    # adds warmup_gain * 0.01 s * 4 N*m = 2 N per sample
+    assert np.all(res["status"] == 1)
+    n_samples = int(np.sum(np.diff(res["F_cmd"]) > 0))
+    assert n_samples >= 45 and np.allclose(np.diff(res["F_cmd"])[np.diff(res["F_cmd"]) > 0], 2.0, atol=1e-9)
 
 
 def test_controller_c_allocates_only_at_instantiation(project_fmus):

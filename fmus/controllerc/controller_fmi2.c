@@ -189,9 +189,10 @@ static int check_configuration(Instance *c) {
         return 0;
     }
     if (!(c->real[VR_F_cap] > 0) || !(c->real[VR_rate_limit] > 0) || !(c->real[VR_q_track] > 0) ||
-        !(c->real[VR_r_move] >= 0) || !(c->real[VR_r_period] >= 0) || !(c->real[VR_M1_min] < c->real[VR_M1_max])) {
-        logf_(c, fmi2Error, "ControllerC: F_cap, rate_limit, q_track must be > 0, r_move and r_period >= 0, "
-              "M1_min < M1_max");
+        !(c->real[VR_r_move] >= 0) || !(c->real[VR_r_period] >= 0) || !(c->real[VR_M1_min] < c->real[VR_M1_max]) ||
+        !(c->real[VR_warmup_gain] >= 0)) {
+        logf_(c, fmi2Error, "ControllerC: F_cap, rate_limit, q_track must be > 0, r_move, r_period and warmup_gain "
+              ">= 0, M1_min < M1_max");
         return 0;
     }
     return 1;
@@ -359,13 +360,29 @@ static void window_state(Instance *c) {
     for (j = 1; j <= PERIOD; j++) c->x[i++] = at_lag(u, j) - U_OFFSET;
 }
 
-static double ramp_down(Instance *c, int status) {
+/* a step without a solve: the next solve starts with no correction, no active set */
+static void forget_solution(Instance *c) {
     int i;
-    c->status = status;
-    c->u_last = fmax(0.0, c->u_last - c->weights[3]);     /* weights[3]: the rate limit per sample */
-    for (i = 0; i < NZ; i++) c->z[i] = 0.0;         /* warm start of the next solve: no correction */
+    for (i = 0; i < NZ; i++) c->z[i] = 0.0;
     for (i = 0; i < N_MOVES; i++) c->active[i] = 0.0;
     c->first = 0;
+}
+
+static double ramp_down(Instance *c, int status) {
+    c->status = status;
+    c->u_last = fmax(0.0, c->u_last - c->weights[3]);     /* weights[3]: the rate limit per sample */
+    forget_solution(c);
+    return c->u_last;
+}
+
+/* until the window is full: integral feedback on the newest block mean y, as models/mpc.py warm_up */
+static double warm_up(Instance *c, double y, double r) {
+    double du = c->weights[3], u;
+    c->status = STATUS_WARMING_UP;
+    forget_solution(c);
+    u = c->u_last + WARMUP_DIRECTION * c->real[VR_warmup_gain] * MODEL_DT * (y - r);
+    u = fmax(fmax(u, c->u_last - du), 0.0);
+    c->u_last = fmin(fmin(u, c->u_last + du), c->real[VR_F_cap]);
     return c->u_last;
 }
 
@@ -373,7 +390,7 @@ static double mpc_decide(Instance *c, double r) {
     double du, u, t0;
     int i, j, n, flag, finite = 1;
     if (c->y.n < HISTORY || c->u.n < HISTORY)       /* warming up: the window is not full yet */
-        return ramp_down(c, STATUS_WARMING_UP);
+        return warm_up(c, c->y.raw[c->y.head], r);
     window_state(c);
     c->arg[0] = c->x; c->arg[1] = &r; c->arg[2] = &c->u_last; c->arg[3] = c->weights;
     c->res[0] = c->z_out; c->res[1] = &c->u_next; c->res[2] = &c->violation; c->res[3] = &c->saturated;
