@@ -89,9 +89,9 @@ class SolveAttempt(NamedTuple):
 # KKT system. Rows weighted down let it add the bounds first, and an initial active set
 # of the lower (upper) bounds is the solution whenever the reference asks for less than
 # no (more than full) support. bench/bench_mpc_solver.py (30 s of the identification
-# torque replayed open loop): with the default tuning 7.7 % of the steps need a fallback
-# and none fails; with r_move 1e-5, 17 % and 1.0 % (qpOASES solves those); every
-# solution equals qpOASES's within 3e-12 N. After a step whose whole plan lay on the
+# torque replayed open loop): with the default tuning 5.1 % of the steps need a fallback
+# and none fails; with r_move 1e-5, 16 % and 0.9 % (qpOASES solves those); every
+# solution equals qpOASES's within 2e-12 N. After a step whose whole plan lay on the
 # lower (upper) bounds the next one starts with that active set (FIRST_ATTEMPT).
 # The C controller tries the same list in the same order (mpc_config.h).
 WARM = SolveAttempt(True, 1.0, 1.0, "")
@@ -443,8 +443,11 @@ class SurrogateMPC:
             return self._ramp_down(MpcStatus.INPUT_NOT_FINITE)
         self.status = MpcStatus.WARMING_UP
         self._forget_solution()
+        return self._apply(self.u_last + self.warmup_direction * self.s.warmup_gain * self.dt * (y - r))
+
+    def _apply(self, u: float) -> float:
+        """Safety layer: the command u clipped to [0, F_cap] and the rate limit from the last one."""
         du = self.du_max
-        u = self.u_last + self.warmup_direction * self.s.warmup_gain * self.dt * (y - r)
         self.u_last = min(max(u, self.u_last - du, 0.0), self.u_last + du, self.s.F_cap)
         return self.u_last
 
@@ -480,10 +483,7 @@ class SurrogateMPC:
             return self._ramp_down(MpcStatus.SOLVER_FAILED)
         self.z = z
         self.status = MpcStatus.OK
-        du = self.du_max
-        u = min(max(u_next, self.u_last - du, 0.0), self.u_last + du, self.s.F_cap)   # safety layer
-        self.u_last = u
-        return u
+        return self._apply(u_next)
 
 
 class WindowHistory:

@@ -375,19 +375,23 @@ static double ramp_down(Instance *c, int status) {
     return c->u_last;
 }
 
-/* until the window is full: integral feedback on the newest block mean y, as models/mpc.py warm_up */
-static double warm_up(Instance *c, double y, double r) {
-    double du = c->weights[3], u;
-    c->status = STATUS_WARMING_UP;
-    forget_solution(c);
-    u = c->u_last + WARMUP_DIRECTION * c->real[VR_warmup_gain] * MODEL_DT * (y - r);
+/* safety layer, as models/mpc.py _apply: u clipped to [0, F_cap] and the rate limit from the last one */
+static double apply_command(Instance *c, double u) {
+    double du = c->weights[3];
     u = fmax(fmax(u, c->u_last - du), 0.0);
     c->u_last = fmin(fmin(u, c->u_last + du), c->real[VR_F_cap]);
     return c->u_last;
 }
 
+/* until the window is full: integral feedback on the newest block mean y, as models/mpc.py warm_up */
+static double warm_up(Instance *c, double y, double r) {
+    c->status = STATUS_WARMING_UP;
+    forget_solution(c);
+    return apply_command(c, c->u_last + WARMUP_DIRECTION * c->real[VR_warmup_gain] * MODEL_DT * (y - r));
+}
+
 static double mpc_decide(Instance *c, double r) {
-    double du, u, t0;
+    double t0;
     int i, j, n, flag, finite = 1;
     if (c->y.n < HISTORY || c->u.n < HISTORY)       /* warming up: the window is not full yet */
         return warm_up(c, c->y.raw[c->y.head], r);
@@ -413,12 +417,7 @@ static double mpc_decide(Instance *c, double r) {
     memcpy(c->active, c->active_out, sizeof c->active);
     c->first = c->saturated < -0.5 ? FIRST_ATTEMPT_SATURATED_LOW : c->saturated > 0.5 ? FIRST_ATTEMPT_SATURATED_HIGH : 0;
     c->status = STATUS_OK;
-    du = c->weights[3];
-    /* safety layer, as min(max(u_next, u_last - du, 0), u_last + du, F_cap) in models/mpc.py */
-    u = fmax(fmax(c->u_next, c->u_last - du), 0.0);
-    u = fmin(fmin(u, c->u_last + du), c->real[VR_F_cap]);
-    c->u_last = u;
-    return u;
+    return apply_command(c, c->u_next);
 }
 
 fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
