@@ -51,9 +51,13 @@ PYTHON_FMUS = {
 NEEDS_MODEL = {"Controller", "ControllerC"}
 C_FMUS = {"ControllerC"}       # built from C sources (fmus/controllerc/)
 MODEL_DIR = ROOT / "build" / "models"
-# the default surrogate: HAVOKc with the task period, from the sysid experiment
+# the default surrogate: HAVOKc with the task period, from the sysid experiment, at rank 50:
+# the past-input directions only. The rank rule adds 16 output-window directions (rank 66)
+# which fit the sensor noise: that model predicts white noise on the recent outputs with
+# gain 1.8-2.8 over the first 5 samples, rank 50 with 0.34-0.37, the Markov parameters
+# equal within 3 %; the MPC feeds back less noise (docs/models/mpc.md, "Surrogate and state")
 MODEL_IDENTIFY = ["--input", "Cobot.F_demand", "--output", "Task.M1_meas", "--method", "havokc", "--dt", "0.01",
-                  "--delays", "50", "--period", "6"]
+                  "--delays", "50", "--period", "6", "--rank", "50"]
 
 
 def stage_project(tmp: Path, models: Path = ROOT / "models") -> list[Path]:
@@ -111,24 +115,33 @@ def build_python_fmu(script: Path, out: Path, project_files: list[Path]) -> Path
 
 
 def identify_default_model(fmu_dir: Path) -> Path:
-    """The controllers' surrogate: identified from a run of `sysid` on the FMUs of fmu_dir
-    (the existing model is reused if it is newer than every FMU it was made with)."""
+    """The controllers' surrogate: identified from a run of `sysid` on the FMUs of fmu_dir.
+    The run is reused if it is newer than every FMU it was made with, the model if it is
+    too and was identified with the current MODEL_IDENTIFY (recorded next to it)."""
+    import json
     import subprocess
     MODEL_DIR.mkdir(parents=True, exist_ok=True)
-    model = MODEL_DIR / "mpc_model.npz"
+    model, stamp = MODEL_DIR / "mpc_model.npz", MODEL_DIR / "mpc_model.identify.json"
+    results = MODEL_DIR / "sysid"
     slots = ["Arm", "Muscles", "Cobot", "Task", "Excitation"]
     inputs = [fmu_dir / f"{s}.fmu" for s in slots]
-    if model.exists() and all(f.exists() and f.stat().st_mtime < model.stat().st_mtime for f in inputs):
+
+    def newer_than_inputs(path: Path) -> bool:
+        return path.exists() and all(f.exists() and f.stat().st_mtime < path.stat().st_mtime for f in inputs)
+
+    same_args = stamp.exists() and json.loads(stamp.read_text()) == MODEL_IDENTIFY
+    if newer_than_inputs(model) and same_args:
         print(f"reusing {model.relative_to(ROOT)} (newer than the FMUs it was identified with)")
         return model
-    scenario = MODEL_DIR / "sysid_build.toml"
-    scenario.write_text(_sysid_with_fmus(fmu_dir, slots))
     run = [sys.executable, "-m", "cosim"]
-    results = MODEL_DIR / "sysid"
-    subprocess.run(run + ["run", str(scenario), "--out", str(results), "--force", "--quiet", "--no-plots"],
-                   check=True, cwd=ROOT)
+    if not newer_than_inputs(results / "results.csv"):
+        scenario = MODEL_DIR / "sysid_build.toml"
+        scenario.write_text(_sysid_with_fmus(fmu_dir, slots))
+        subprocess.run(run + ["run", str(scenario), "--out", str(results), "--force", "--quiet", "--no-plots"],
+                       check=True, cwd=ROOT)
     subprocess.run(run + ["identify", str(results / "results.csv"), *MODEL_IDENTIFY, "--out", str(model),
                           "--force"], check=True, cwd=ROOT)
+    stamp.write_text(json.dumps(MODEL_IDENTIFY))
     return model
 
 

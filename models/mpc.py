@@ -162,8 +162,9 @@ class MpcSettings:
     horizon: float = 0.5         # s, prediction horizon
     n_moves: int = 10            # free moves (blocked) over the horizon
     q_track: float = 1.0         # 1/(N*m)^2, torque tracking weight
-    r_move: float = 3e-2         # 1/N^2, weight of command changes (best under the 0.05 N*m sensor
-                                 # noise; with a clean sensor 1e-5 and r_period 3e-4)
+    r_move: float = 1e-2         # 1/N^2, weight of command changes (0.05 N*m sensor noise: 1e-3..1e-4
+                                 # lower M1 std by 10 % but learn a reference step 1.3-3x per period
+                                 # instead of 6x; with a clean sensor 1e-5 and r_period 3e-4)
     r_period: float = 1e-3       # 1/N^2, weight of the correction to last period's commands
                                  # (periodic window models; no effect on a model without a period)
     F_cap: float = 150.0         # N, upper force limit (ISO/TS 15066, upper arm)
