@@ -88,18 +88,22 @@ class SolveAttempt(NamedTuple):
 # same moves, as when the support saturates at 0) it can cycle or stall with a singular
 # KKT system. Rows weighted down let it add the bounds first, and an initial active set
 # of the lower (upper) bounds is the solution whenever the reference asks for less than
-# no (more than full) support. bench/bench_mpc_solver.py (30 s of the identification
-# torque replayed open loop): with the default tuning 5.1 % of the steps need a fallback
-# and none fails; with r_move 1e-5, 16 % and 0.9 % (qpOASES solves those); every
-# solution equals qpOASES's within 2e-12 N. After a step whose whole plan lay on the
+# no (more than full) support. The warm start weights the soft-bound rows 1/30: unweighted,
+# it cycled for its 30 iterations (dropping soft rows "for regularity") on 1.3 % of the
+# steps of bench_mpc.py's solve-time run, weighted on 0.3 %; the unweighted warm start
+# stays as the last attempt. bench/bench_mpc_solver.py (30 s of the identification
+# torque replayed open loop): with the default tuning 2.8 % of the steps need a fallback
+# and none fails; with r_move 1e-5, 10.6 % and 0.3 % (qpOASES solves those); every
+# solution equals qpOASES's within 1e-12 N. After a step whose whole plan lay on the
 # lower (upper) bounds the next one starts with that active set (FIRST_ATTEMPT).
 # The C controller tries the same list in the same order (mpc_config.h).
-WARM = SolveAttempt(True, 1.0, 1.0, "")
+WARM = SolveAttempt(True, 1.0, 1 / 30, "")
 LOWER_ACTIVE = SolveAttempt(False, 1 / 150, 1 / 30, "lower")
 UPPER_ACTIVE = SolveAttempt(False, 1 / 150, 1 / 30, "upper")
 SOLVE_ATTEMPTS = (WARM, LOWER_ACTIVE, UPPER_ACTIVE, SolveAttempt(False, 1.0, 1.0, ""),
                   SolveAttempt(False, 1 / 150, 1 / 30, ""), SolveAttempt(False, 1.0, 1.0, "lower"),
-                  SolveAttempt(True, 1 / 1000, 1 / 150, ""))   # solved 57 of 85 steps all the others failed
+                  SolveAttempt(True, 1 / 1000, 1 / 150, ""),   # solved 57 of 85 steps all the others failed
+                  SolveAttempt(True, 1.0, 1.0, ""))            # the warm start before: solved 33 of 49 left
 # index of the first attempt, by the previous solution's `saturated` output (-1, 0, +1)
 FIRST_ATTEMPT = {-1: SOLVE_ATTEMPTS.index(LOWER_ACTIVE), 0: 0, 1: SOLVE_ATTEMPTS.index(UPPER_ACTIVE)}
 QP_MAX_ITER = 30   # per attempt: bounds a failing step's time (nominal solves take 1-3 iterations; on the

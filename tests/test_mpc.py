@@ -290,8 +290,8 @@ def test_python_and_c_controllers_give_the_same_commands(project_fmus, tmp_path)
 def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus):
     """Fed the identification run's measured torque (open loop) with M1_ref = -3 N*m and
     r_move = 1e-5, the support saturates and the warm solve often fails: measured in
-    Python (bench_mpc_solver.replay), 5.3 % of the 849 solves need fallback attempts
-    (2-7) and 2 fail altogether.
+    Python (bench_mpc_solver.replay), 6.7 % of the 849 solves need fallback attempts
+    (2-8) and 2 fail altogether.
     Both controller FMUs give the same commands (1e-6 N) and statuses over these 15 s:
     ControllerC tries the same attempts in the same order, with the same checks."""
     from fmpy.util import read_csv
