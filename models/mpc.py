@@ -181,8 +181,9 @@ class MpcSettings:
     blocking: str = "growing"    # "growing" (short moves first, longer towards the end) or "uniform"
     memory_smoothing: int = 0    # half-width m (samples) of the binomial low-pass on the periodic memory; 0 = raw
                                  # (> 0: the baseline is then not what was applied, a floor)
-    warmup_gain: float = 50.0    # N/(N*m*s), integral feedback on the measured torque until the window
-                                 # is full (crossover ~ a * gain = 10 rad/s); 0 = command 0 until then
+    warmup_gain: float = 100.0   # N/(N*m*s), integral feedback on the measured torque until the window
+                                 # is full (crossover ~ a * gain = 20 rad/s; at 200-250 the loop with the
+                                 # cobot's lag and delay oscillates); 0 = command 0 until then
 
     def check(self, dt: float) -> None:
         n = round(self.horizon / dt)

@@ -288,8 +288,9 @@ def test_python_and_c_controllers_give_the_same_commands(project_fmus, tmp_path)
 
 
 def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus):
-    """Fed the identification run's measured torque (open loop) with M1_ref = -3 N*m and
-    r_move = 1e-5, the support saturates and the warm solve often fails: measured in
+    """Fed the identification run's measured torque (open loop) with M1_ref = -3 N*m,
+    r_move = 1e-5 and warmup_gain 50 (at the default 100 no step fails altogether in
+    these 15 s), the support saturates and the warm solve often fails: measured in
     Python (bench_mpc_solver.replay), 6.7 % of the 849 solves need fallback attempts
     (2-8) and 2 fail altogether.
     Both controller FMUs give the same commands (1e-6 N) and statuses over these 15 s:
@@ -300,7 +301,7 @@ def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus):
     runs = {}
     for fmu in ("Controller", "ControllerC"):
         dut = FmuHarness(project_fmus / f"{fmu}.fmu", ["M1_meas"], ["F_cmd", "status"],
-                         {"M1_ref": -3.0, "r_move": 1e-5}, stop=20.0)
+                         {"M1_ref": -3.0, "r_move": 1e-5, "warmup_gain": 50.0}, stop=20.0)
         outs = [dut.step(1e-3, M1_meas=float(y)) for y in m1]
         dut.close()
         runs[fmu] = (np.array([o["F_cmd"] for o in outs]), np.array([o["status"] for o in outs]))
@@ -352,12 +353,13 @@ def test_controller_c_sources(project_fmus, tmp_path):
     build_platform_binary(unzip)
     assert (unzip / "binaries" / "linux64" / "ControllerC.so").exists()
     res = fmpy.simulate_fmu(str(unzip), stop_time=0.5, step_size=0.001, output_interval=0.01,
-                            start_values={"M1_ref": -4.0})
-    # warming up (6.5 s of history needed): the integral feedback on M1_meas (0) - M1_ref (-4)
-    # adds warmup_gain * 0.01 s * 4 N*m = 2 N per sample
+                            start_values={"M1_ref": -2.0})
+    # warming up (6.5 s of history needed): the integral feedback on M1_meas (0) - M1_ref (-2)
+    # adds warmup_gain * 0.01 s * 2 N*m per sample (2 N at the default gain: 100 N after 0.5 s)
     assert np.all(res["status"] == 1)
     n_samples = int(np.sum(np.diff(res["F_cmd"]) > 0))
-    assert n_samples >= 45 and np.allclose(np.diff(res["F_cmd"])[np.diff(res["F_cmd"]) > 0], 2.0, atol=1e-9)
+    per_sample = MpcSettings().warmup_gain * 0.01 * 2.0
+    assert n_samples >= 45 and np.allclose(np.diff(res["F_cmd"])[np.diff(res["F_cmd"]) > 0], per_sample, atol=1e-9)
 
 
 def test_controller_c_allocates_only_at_instantiation(project_fmus):
