@@ -7,7 +7,7 @@ from block means, decides a command at every sample instant and holds F_cmd.
 from pathlib import Path
 
 from fmus.fmu_base import PortSlave, input_port, output, parameter
-from models.mpc import MpcSettings, SampledMPC
+from models.mpc import QP_MAX_ITER, MpcSettings, SampledMPC
 from models.sysid import load_model
 
 S = MpcSettings
@@ -30,6 +30,9 @@ PORTS = (
     parameter("blocking", BLOCKINGS.index(S.blocking), "", "move blocking: 0 uniform, 1 growing (short moves first)"),
     parameter("memory_smoothing", S.memory_smoothing, "",
               "half-width (samples) of the low-pass on last period's measurements and commands; 0 = raw"),
+    parameter("max_attempts", S.max_attempts, "",
+              "QP solve attempts per step at most (1 = the warm start only): bounds a step's worst-case time, "
+              f"at most {QP_MAX_ITER} solver iterations per attempt; if all fail, status 2"),
     parameter("warmup_gain", S.warmup_gain, "N/(N.m.s)",
               "integral gain of the feedback on M1_meas - M1_ref that commands until the MPC's window is full; "
               "0 = F_cmd 0 until then"),
@@ -48,7 +51,8 @@ def settings_from(values, idx) -> MpcSettings:
     return MpcSettings(horizon=v[i.horizon], n_moves=v[i.n_moves], q_track=v[i.q_track], r_move=v[i.r_move],
                        r_period=v[i.r_period], F_cap=v[i.F_cap], rate_limit=v[i.rate_limit], y_min=v[i.M1_min],
                        y_max=v[i.M1_max], soft_points=v[i.soft_points], blocking=blocking_name(v[i.blocking]),
-                       memory_smoothing=v[i.memory_smoothing], warmup_gain=v[i.warmup_gain])
+                       memory_smoothing=v[i.memory_smoothing], max_attempts=v[i.max_attempts],
+                       warmup_gain=v[i.warmup_gain])
 
 
 def blocking_name(code: int) -> str:

@@ -181,6 +181,8 @@ class MpcSettings:
     blocking: str = "growing"    # "growing" (short moves first, longer towards the end) or "uniform"
     memory_smoothing: int = 0    # half-width m (samples) of the binomial low-pass on the periodic memory; 0 = raw
                                  # (> 0: the baseline is then not what was applied, a floor)
+    max_attempts: int = len(SOLVE_ATTEMPTS)   # solve attempts per step at most (attempt_order): bounds a
+                                 # step's worst-case time, <= QP_MAX_ITER qrqp iterations per attempt
     warmup_gain: float = 100.0   # N/(N*m*s), integral feedback on the measured torque until the window
                                  # is full (crossover ~ a * gain = 20 rad/s; at 200-250 the loop with the
                                  # cobot's lag and delay oscillates); 0 = command 0 until then
@@ -199,6 +201,9 @@ class MpcSettings:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.y_min < self.y_max:
             raise ValueError(f"y_min {self.y_min} must be below y_max {self.y_max}")
+        if not 1 <= self.max_attempts <= len(SOLVE_ATTEMPTS):
+            raise ValueError(f"max_attempts must lie in 1..{len(SOLVE_ATTEMPTS)} (SOLVE_ATTEMPTS), "
+                             f"got {self.max_attempts}")
         if not 0 <= self.memory_smoothing <= MAX_MEMORY_SMOOTHING:
             raise ValueError(f"memory_smoothing must lie in 0..{MAX_MEMORY_SMOOTHING} samples, "
                              f"got {self.memory_smoothing}")
@@ -468,7 +473,7 @@ class SurrogateMPC:
         # casadi prints the whole QP to sys.stderr when a solve fails; a failed attempt is
         # expected (the next one usually solves) and the status says when all failed
         with contextlib.redirect_stderr(_DISCARD):
-            for i in attempt_order(self._first):
+            for i in attempt_order(self._first)[:self.s.max_attempts]:
                 a = SOLVE_ATTEMPTS[i]
                 try:
                     z, u_next, violation, saturated, active = self.function(

@@ -287,21 +287,24 @@ def test_python_and_c_controllers_give_the_same_commands(project_fmus, tmp_path)
     assert s_py["metrics"]["M1_std_Nm"] < 0.1 * 6.0
 
 
-def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus):
+@pytest.mark.parametrize("max_attempts", [8, 2])
+def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus, max_attempts):
     """Fed the identification run's measured torque (open loop) with M1_ref = -3 N*m,
     r_move = 1e-5 and warmup_gain 50 (at the default 100 no step fails altogether in
     these 15 s), the support saturates and the warm solve often fails: measured in
     Python (bench_mpc_solver.replay), 6.7 % of the 849 solves need fallback attempts
     (2-8) and 2 fail altogether.
     Both controller FMUs give the same commands (1e-6 N) and statuses over these 15 s:
-    ControllerC tries the same attempts in the same order, with the same checks."""
+    ControllerC tries the same attempts in the same order, with the same checks, and
+    stops after as many (max_attempts 2: 45 of the 849 steps fail altogether)."""
     from fmpy.util import read_csv
     from harness import FmuHarness
     m1 = read_csv(ROOT / "build" / "models" / "sysid" / "results.csv")["Task.M1_meas"][:15000]
     runs = {}
     for fmu in ("Controller", "ControllerC"):
         dut = FmuHarness(project_fmus / f"{fmu}.fmu", ["M1_meas"], ["F_cmd", "status"],
-                         {"M1_ref": -3.0, "r_move": 1e-5, "warmup_gain": 50.0}, stop=20.0)
+                         {"M1_ref": -3.0, "r_move": 1e-5, "warmup_gain": 50.0, "max_attempts": max_attempts},
+                         stop=20.0)
         outs = [dut.step(1e-3, M1_meas=float(y)) for y in m1]
         dut.close()
         runs[fmu] = (np.array([o["F_cmd"] for o in outs]), np.array([o["status"] for o in outs]))
@@ -400,18 +403,20 @@ def test_controller_c_allocates_only_at_instantiation(project_fmus):
     assert status == 0 and 0.0 <= F <= 150.0
 
 
-@pytest.mark.parametrize("m", [-1, 17])
-def test_memory_smoothing_out_of_range_is_refused(project_fmus, m):
-    """Both controllers refuse a filter half-width outside 0..16 at initialisation
-    (the Python one names the parameter; ControllerC's kernel buffer is fixed)."""
+@pytest.mark.parametrize("name, value", [("memory_smoothing", -1), ("memory_smoothing", 17),
+                                         ("max_attempts", 0), ("max_attempts", 9)])
+def test_integer_settings_out_of_range_are_refused(project_fmus, name, value):
+    """Both controllers refuse a filter half-width outside 0..16 (ControllerC's kernel
+    buffer is fixed) and a number of solve attempts outside 1..8 (SOLVE_ATTEMPTS) at
+    initialisation; the Python one names the parameter."""
     from cosim.components import Component, FMUError
-    with pytest.raises(ValueError, match="memory_smoothing"):
-        SampledMPC(load_model(MODEL), MpcSettings(memory_smoothing=m))
+    with pytest.raises(ValueError, match=name):
+        SampledMPC(load_model(MODEL), MpcSettings(**{name: value}))
     c = Component("c", project_fmus / "ControllerC.fmu")
     c.instantiate()
     c.setup_experiment(0.0, 1.0)
     c.enter_initialization()
-    c.set_value("memory_smoothing", m)
+    c.set_value(name, value)
     with pytest.raises(FMUError):
         c.exit_initialization()
     c.terminate_and_free()

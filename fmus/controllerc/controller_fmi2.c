@@ -188,6 +188,11 @@ static int check_configuration(Instance *c) {
         logf_(c, fmi2Error, msg);
         return 0;
     }
+    if (c->integer[VR_max_attempts] < 1 || c->integer[VR_max_attempts] > N_ATTEMPTS) {
+        snprintf(msg, sizeof msg, "ControllerC: max_attempts must lie in 1..%d", N_ATTEMPTS);
+        logf_(c, fmi2Error, msg);
+        return 0;
+    }
     if (!(c->real[VR_F_cap] > 0) || !(c->real[VR_rate_limit] > 0) || !(c->real[VR_q_track] > 0) ||
         !(c->real[VR_r_move] >= 0) || !(c->real[VR_r_period] >= 0) || !(c->real[VR_M1_min] < c->real[VR_M1_max]) ||
         !(c->real[VR_warmup_gain] >= 0)) {
@@ -401,8 +406,9 @@ static double mpc_decide(Instance *c, double r) {
     c->res[4] = c->active_out;
     c->arg[6] = c->lam_start;
     t0 = wall_seconds();
-    /* the solves of models/mpc.py SOLVE_ATTEMPTS until one succeeds, in attempt_order(first) */
-    for (n = 0, flag = 1; flag && n < N_ATTEMPTS; n++) {
+    /* the solves of models/mpc.py SOLVE_ATTEMPTS until one succeeds, in attempt_order(first),
+       at most max_attempts of them */
+    for (n = 0, flag = 1; flag && n < c->integer[VR_max_attempts]; n++) {
         i = n == 0 ? c->first : (n - 1 < c->first ? n - 1 : n);
         c->arg[4] = ATTEMPT_WARM[i] ? c->z : c->z_cold;
         c->arg[5] = &ATTEMPT_ROW_SCALE[2 * i];
