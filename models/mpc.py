@@ -26,7 +26,7 @@ commands did, which kept the rate limit. The MPC is a repetitive controller
 that learns: repeating last period's commands costs no period term, and
 r_period sets how fast (and how much measurement noise) the command changes
 from one period to the next; r_move penalises sample-to-sample moves (it also
-penalises the moves a periodic command needs, a floor: 0.017 N*m at the default
+penalises the moves a periodic command needs, a floor: 0.012 N*m at the default
 r_move without sensor noise, docs/models/mpc.md). Deciding
 corrections to last period's commands, rather than a plan of blocked absolute
 commands, lets the plan follow last period's shape inside the blocks: the
@@ -281,6 +281,9 @@ class SurrogateMPC:
         # minus the sign of its step response at the horizon's end (+1 here: the support lowers M1)
         self.warmup_direction = -float(np.sign(Gamma[-1].sum()))
         self._build(Phi)
+        # the cold starts: no correction, and each attempt's initial active set of the force's bounds
+        self._cold = np.zeros(self.n_moves + 1)
+        self._cold_lam = [np.full(self.n_moves, a.lam_bounds) for a in SOLVE_ATTEMPTS]
         self.reset()
 
     def _baseline_terms(self, P: int) -> None:
@@ -424,7 +427,6 @@ class SurrogateMPC:
         nm = self.n_moves
         self.u_last = 0.0
         self.z = np.zeros(nm + 1)
-        self._cold = np.zeros(nm + 1)
         self._first = 0                 # the attempt tried first (FIRST_ATTEMPT)
         self._active = np.zeros(nm)     # the previous solution's active bounds (sign of their multipliers)
         self.status = MpcStatus.WARMING_UP
@@ -449,7 +451,8 @@ class SurrogateMPC:
         from winding up).
         Starting the support at once instead of after the window's 6.5 s gives the periodic
         memory a supported period to learn from: M1 std over 12-60 s in `mpc` 0.043 ->
-        0.028 N*m, with a clean sensor 0.020 -> 0.006 (docs/models/mpc.md)."""
+        0.028 N*m on the rank-66 surrogate, with a clean sensor 0.020 -> 0.006
+        (docs/models/mpc.md)."""
         if not (math.isfinite(y) and math.isfinite(r)):
             return self._ramp_down(MpcStatus.INPUT_NOT_FINITE)
         self.status = MpcStatus.WARMING_UP
@@ -478,7 +481,7 @@ class SurrogateMPC:
                 try:
                     z, u_next, violation, saturated, active = self.function(
                         x, r, self.u_last, self.weights, self.z if a.warm else self._cold,
-                        (a.rate_row_weight, a.soft_row_weight), self._active if a.warm else np.full(self.n_moves, a.lam_bounds))
+                        (a.rate_row_weight, a.soft_row_weight), self._active if a.warm else self._cold_lam[i])
                 except RuntimeError:
                     continue
                 if float(violation) <= FEASIBILITY_TOL:

@@ -318,8 +318,8 @@ def test_clean_sensor_mpc_learns_below_the_blocked_plan_floor(project_fmus, tmp_
     """`mpc` without sensor noise (ControllerC, tuned for a clean sensor: r_move 1e-5,
     r_period 3e-4): deciding corrections to last period's commands, the MPC learns the
     periodic support from cycle to cycle; the sixth cycle from 12 s (42-48 s) measured
-    0.0025 N*m (rank-66 surrogate: 0.0032). The earlier form (a plan of blocked absolute commands) stopped at
-    0.0072 N*m. Asserted: below 0.0045 N*m, and no solver failure."""
+    0.0025 N*m (rank-66 surrogate: 0.0032). The earlier form (a plan of blocked absolute
+    commands) stopped at 0.0072 N*m. Asserted: below 0.0045 N*m, and no solver failure."""
     from cosim.runner import run_scenario
     text = (mpc_with_controller_c(project_fmus)
             .replace("stop = 60.0", "stop = 48.0")
