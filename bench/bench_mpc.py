@@ -279,7 +279,7 @@ def main(argv=None) -> int:
     # what a clean sensor allows: almost no move penalty, a light period term (faster learning)
     _, mpc_sharp = run(mpc_scenario(out, "mpc_no_noise_sharp", fmu="Controller",
                                     parameters='"Task.M1_noise_std" = 0.0\n"Controller.r_move" = 1e-5\n'
-                                               '"Controller.r_period" = 3e-4\n'))
+                                               '"Controller.r_period" = 3e-4\n"Controller.settle_ratio" = 0\n'))
     runs["MPC, no sensor noise, tuned for it"] = (mpc_sharp, m1_std(mpc_sharp))
     # the oracle: ILC from the feed-forward, and from the clean-sensor MPC's last cycle (the
     # MPC's own answer, so that the oracle is at least as good); the better of the two

@@ -36,6 +36,11 @@ PORTS = (
     parameter("warmup_gain", S.warmup_gain, "N/(N.m.s)",
               "integral gain of the feedback on M1_meas - M1_ref that commands until the MPC's window is full; "
               "0 = F_cmd 0 until then"),
+    parameter("settle_ratio", S.settle_ratio, "1",
+              "learning schedule: settle (learn slowly) once a task period's rms tracking error exceeds this "
+              "fraction of the period before; back to fast learning when it doubles; 0 = always fast"),
+    parameter("r_move_settled", S.r_move_settled, "1", "r_move once settled, per N^2"),
+    parameter("r_period_settled", S.r_period_settled, "1", "r_period once settled, per N^2"),
     input_port("M1_meas", 0.0, "N.m", "measured shoulder torque"),
     input_port("M1_ref", -3.0, "N.m", "shoulder torque reference (constant)"),
     output("F_cmd", "N", "support force command for the cobot, in [0, F_cap]"),
@@ -43,6 +48,7 @@ PORTS = (
                          "2 every QP solve attempt failed, "
                          "3 input not finite (2, 3: the command ramps to zero)", start=1),
     output("solve_time", "s", "wall time of the last MPC step's QP solves (all attempts)"),
+    output("settled", "", "1 while the MPC learns at the settled weights (slowly), 0 while fast", start=0),
 )
 
 
@@ -52,7 +58,8 @@ def settings_from(values, idx) -> MpcSettings:
                        r_period=v[i.r_period], F_cap=v[i.F_cap], rate_limit=v[i.rate_limit], y_min=v[i.M1_min],
                        y_max=v[i.M1_max], soft_points=v[i.soft_points], blocking=blocking_name(v[i.blocking]),
                        memory_smoothing=v[i.memory_smoothing], max_attempts=v[i.max_attempts],
-                       warmup_gain=v[i.warmup_gain])
+                       warmup_gain=v[i.warmup_gain], settle_ratio=v[i.settle_ratio],
+                       r_move_settled=v[i.r_move_settled], r_period_settled=v[i.r_period_settled])
 
 
 def blocking_name(code: int) -> str:
@@ -79,3 +86,4 @@ class Controller(PortSlave):
         v, i = self.values, self.idx
         v[i.F_cmd] = self.control.step(t, v[i.M1_meas], v[i.M1_ref])
         v[i.status], v[i.solve_time] = int(self.control.status), self.control.mpc.solve_time
+        v[i.settled] = int(self.control.settled)

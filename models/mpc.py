@@ -26,8 +26,9 @@ commands did, which kept the rate limit. The MPC is a repetitive controller
 that learns: repeating last period's commands costs no period term, and
 r_period sets how fast (and how much measurement noise) the command changes
 from one period to the next; r_move penalises sample-to-sample moves (it also
-penalises the moves a periodic command needs, a floor: 0.012 N*m at the default
-r_move without sensor noise, docs/models/mpc.md). Deciding
+penalises the moves a periodic command needs, a floor: 0.0063 N*m at the default
+r_move_settled without sensor noise, docs/models/mpc.md). SampledMPC learns fast
+at first and slowly once the error stops falling (LearningSchedule). Deciding
 corrections to last period's commands, rather than a plan of blocked absolute
 commands, lets the plan follow last period's shape inside the blocks: the
 earlier form (U = M U_b, period term |M U_b - u_P|^2) could not, which left a
@@ -166,11 +167,11 @@ class MpcSettings:
     horizon: float = 0.5         # s, prediction horizon
     n_moves: int = 10            # free moves (blocked) over the horizon
     q_track: float = 1.0         # 1/(N*m)^2, torque tracking weight
-    r_move: float = 1e-2         # 1/N^2, weight of command changes (0.05 N*m sensor noise: 1e-3..1e-4
-                                 # lower M1 std by 10 % but learn a reference step 1.3-3x per period
-                                 # instead of 6x; with a clean sensor 1e-5 and r_period 3e-4)
-    r_period: float = 1e-3       # 1/N^2, weight of the correction to last period's commands
-                                 # (periodic window models; no effect on a model without a period)
+    r_move: float = 1e-3         # 1/N^2, weight of command changes while learning fast (LearningSchedule;
+                                 # with a clean sensor 1e-5 and r_period 3e-4, settle_ratio 0)
+    r_period: float = 3e-4       # 1/N^2, weight of the correction to last period's commands while learning
+                                 # fast: a reference step is learnt ~6x per period (periodic window models;
+                                 # no effect on a model without a period)
     F_cap: float = 150.0         # N, upper force limit (ISO/TS 15066, upper arm)
     rate_limit: float = 2000.0   # N/s, command rate limit (the cobot's)
     y_min: float = -30.0         # N*m, soft bounds on the predicted torque
@@ -186,6 +187,12 @@ class MpcSettings:
     warmup_gain: float = 100.0   # N/(N*m*s), integral feedback on the measured torque until the window
                                  # is full (crossover ~ a * gain = 20 rad/s; at 200-250 the loop with the
                                  # cobot's lag and delay oscillates); 0 = command 0 until then
+    settle_ratio: float = 0.8    # learning schedule (LearningSchedule, periodic models): settle once a task
+                                 # period's rms tracking error exceeds this fraction of the period before
+                                 # (no longer falling); 0 = never settle (always r_move, r_period)
+    r_move_settled: float = 1e-3     # 1/N^2, r_move once settled (a lower move-penalty floor)
+    r_period_settled: float = 3e-2   # 1/N^2, r_period once settled (slower learning: less sensor noise
+                                     # learnt into the commands)
 
     def check(self, dt: float) -> None:
         n = round(self.horizon / dt)
@@ -196,11 +203,13 @@ class MpcSettings:
         for name in ("q_track", "F_cap", "rate_limit"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("r_move", "r_period", "warmup_gain"):
+        for name in ("r_move", "r_period", "warmup_gain", "r_move_settled", "r_period_settled"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.y_min < self.y_max:
             raise ValueError(f"y_min {self.y_min} must be below y_max {self.y_max}")
+        if not 0 <= self.settle_ratio <= 1:
+            raise ValueError(f"settle_ratio must lie in 0..1, got {self.settle_ratio}")
         if not 1 <= self.max_attempts <= len(SOLVE_ATTEMPTS):
             raise ValueError(f"max_attempts must lie in 1..{len(SOLVE_ATTEMPTS)} (SOLVE_ATTEMPTS), "
                              f"got {self.max_attempts}")
@@ -422,6 +431,11 @@ class SurrogateMPC:
         self.weights = np.array([s.q_track, s.r_move, s.F_cap, self.du_max, s.y_min, s.y_max, s.w_slack,
                                  s.w_slack_l1, s.r_period])       # the QP's parameter vector w
 
+    def set_settled(self, settled: bool) -> None:
+        """The learning speed of the next steps (LearningSchedule): the settled or the fast weights."""
+        s = self.s
+        self.weights[1], self.weights[8] = (s.r_move_settled, s.r_period_settled) if settled else (s.r_move, s.r_period)
+
     # -- running -------------------------------------------------------------------
     def reset(self) -> None:
         nm = self.n_moves
@@ -562,15 +576,63 @@ class SampleClock:
         return True
 
 
+class LearningSchedule:
+    """When the repetitive MPC learns fast and when slowly, from the measured tracking error.
+
+    The error e = y - r of every sample the MPC decides (not warm-up) is summed over
+    learning periods of P samples (the task period), counted from the MPC's first
+    step. Fast (the settings' r_move, r_period) to begin with: a period's error is
+    learnt in 2-3 periods, but so is its sensor noise. Settled (r_move_settled,
+    r_period_settled) once a period's rms error exceeds settle_ratio times the one
+    before: learning no longer gains much, so it slows down and averages the noise
+    over more periods, and a lower move penalty lowers the floor. Back to fast, with
+    a new period from the next sample, as soon as the current period's squared error
+    exceeds UNSETTLE^2 times a whole period's at the lowest settled rms (a reference
+    step, a new task, a payload), or at a non-finite input (`reset`).
+    The C controller does the same sums in the same order."""
+
+    UNSETTLE = 2.0   # rms error, relative to the lowest since settling, that restarts fast learning
+
+    def __init__(self, period: int, settle_ratio: float):
+        self.P, self.ratio = period, settle_ratio
+        self.reset()
+
+    def reset(self) -> None:
+        self.settled = False
+        self.sum, self.n = 0.0, 0
+        self.last_rms = self.settled_rms = math.inf
+
+    def update(self, e: float) -> bool:
+        """Account the error of one MPC sample; True while settled."""
+        if self.P == 0 or self.ratio == 0:
+            return False
+        self.sum += e * e
+        self.n += 1
+        bound = self.UNSETTLE * self.settled_rms
+        if self.settled and self.sum > bound * bound * self.P:
+            self.reset()
+            return False
+        if self.n == self.P:
+            rms = math.sqrt(self.sum / self.P)
+            if self.settled:
+                self.settled_rms = min(self.settled_rms, rms)
+            elif rms > self.ratio * self.last_rms:
+                self.settled, self.settled_rms = True, rms
+            self.last_rms, self.sum, self.n = rms, 0.0, 0
+        return self.settled
+
+
 class SampledMPC:
     """The controller as it runs on the stand: called at any fast rate, it averages the
     measured torque over each sample period, decides a command at each sample instant
-    and holds it. A non-finite measurement is replaced in the history by the last
-    finite one while the command ramps to zero (status INPUT_NOT_FINITE)."""
+    and holds it, learning fast or slowly by the LearningSchedule. A non-finite
+    measurement is replaced in the history by the last finite one while the command
+    ramps to zero (status INPUT_NOT_FINITE)."""
 
     def __init__(self, model: WindowModel, settings: MpcSettings = MpcSettings(), t0: float = 0.0):
         self.mpc = SurrogateMPC(model, settings)
         self.history = WindowHistory(model, settings.memory_smoothing)
+        self.schedule = LearningSchedule(model.window.period, settings.settle_ratio)
         self.clock = SampleClock(model.dt, t0)
         self._sum, self._count, self._bad = 0.0, 0, False
         self._last_finite = 0.0
@@ -579,6 +641,10 @@ class SampledMPC:
     @property
     def status(self) -> MpcStatus:
         return self.mpc.status
+
+    @property
+    def settled(self) -> bool:
+        return self.schedule.settled
 
     def step(self, t: float, y: float, r: float) -> float:
         """Feed the measurement at time t; returns the command to apply from t on."""
@@ -596,10 +662,13 @@ class SampledMPC:
         self.history.push_output(mean)
         x = None if bad else self.history.state()
         if bad:
+            self.schedule.reset()
+            self.mpc.set_settled(False)
             u = self.mpc._ramp_down(MpcStatus.INPUT_NOT_FINITE)
         elif x is None:
             u = self.mpc.warm_up(mean, r)
         else:
+            self.mpc.set_settled(self.schedule.update(mean - r))
             u = self.mpc.step(x, r)
         self.history.push_command(u)
         self.command = u

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from conftest import ROOT, write_toml
-from models.mpc import (MpcSettings, MpcStatus, SampleClock, SampledMPC, SmoothedHistory, SurrogateMPC,
-                        best_constant_reference, binomial_kernel)
+from models.mpc import (LearningSchedule, MpcSettings, MpcStatus, SampleClock, SampledMPC, SmoothedHistory,
+                        SurrogateMPC, best_constant_reference, binomial_kernel)
 from models.sysid import HAVOKc, IOData, load_model
 
 MODEL = ROOT / "build" / "models" / "mpc_model.npz"
@@ -114,6 +114,49 @@ def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, mod
     assert np.max(np.abs(ys[19 * P:] + 5.0)) < 1e-6
 
 
+def test_learning_schedule_settles_when_the_error_stops_falling_and_restarts_on_a_change():
+    """Periods of 10 samples: an error falling 2x per period keeps the fast weights; one
+    falling less than settle_ratio (0.8) settles; once settled, a period with more than
+    2x the lowest settled rms restarts fast learning as soon as its squared sum passes
+    that of a whole period at 2x (here within the period), and a new period starts."""
+    sched = LearningSchedule(10, 0.8)
+    levels = [1.0, 0.5, 0.25, 0.22]            # 0.5 and 0.25 fall 2x, 0.22 only by 0.88
+    flags = [sched.update(e) for level in levels for e in [level] * 10]
+    assert not any(flags[:30]) and flags[-1] and sched.settled_rms == pytest.approx(0.22, rel=1e-12)
+    assert all(sched.update(0.3) for _ in range(10))        # 0.3 < 2 * 0.22: stays settled
+    steps = [sched.update(1.0) for _ in range(10)]           # 1.0 > 2 * 0.22: fast again ...
+    assert steps.index(False) == 1                           # ... at the 2nd sample (2 > 10 * 0.44^2)
+    assert not sched.settled and sched.n == 8                # counting a new period from the 2nd sample
+    for off in (LearningSchedule(10, 0.0), LearningSchedule(0, 0.8)):   # off; no period (no memory)
+        assert not any(off.update(e) for e in np.repeat([1.0, 0.9, 0.9, 0.9], 10))
+    with pytest.raises(ValueError, match="settle_ratio"):
+        MpcSettings(settle_ratio=1.5).check(0.01)
+
+
+def test_reference_step_after_settling_restarts_fast_learning(small_model):
+    """Plant = model (noise free): the sampled controller settles once the error of a
+    period stops falling (at the solver's precision), a reference step makes it learn
+    fast again from the step's first sample, the new level is tracked with zero
+    steady-state error (1e-6 N*m) and it settles again."""
+    model, P = small_model, small_model.window.period
+    ctrl = SampledMPC(model, MpcSettings(horizon=0.3))
+    A, B, C = model._A, model.B[:, 0], model.C[0]
+    x, u_applied, ys, settled = np.zeros(model.nx), 0.0, [], []
+    step_at = 30 * P
+    for k in range(60 * P):
+        r = -2.0 if k < step_at else -5.0
+        y = float(C @ x) + model.y_offset[0]
+        u_next = ctrl.step(k * model.dt, y, r)
+        x = A @ x + B * (u_applied - model.u_offset[0])
+        u_applied = u_next
+        ys.append(y)
+        settled.append(ctrl.settled)
+    ys = np.array(ys)
+    assert settled[step_at - 1] and not settled[step_at]
+    assert np.max(np.abs(ys[step_at - P:step_at] + 2.0)) < 1e-6
+    assert settled[-1] and np.max(np.abs(ys[-P:] + 5.0)) < 1e-6
+
+
 @pytest.mark.parametrize("r, F_end", [(20.0, 0.0), (-60.0, 150.0)])
 def test_unreachable_reference_saturates_without_solver_failure(project_fmus, capsys, r, F_end):
     """Plant = the default surrogate at rest, a reference the support cannot reach (above
@@ -190,7 +233,7 @@ def test_memory_smoothing_keeps_measurement_noise_from_being_injected(project_fm
     """Plant = the default surrogate, at rest, measured with white noise: without the
     low-pass the periodic memory predicts last period's noise to repeat and the MPC
     pushes it into the true torque; with m = 8 the true torque varies clearly less:
-    measured 0.85x (0.83x with seed 2; m = 4: 0.91x), asserted < 0.9x. Both runs see the
+    measured 0.70x (0.64x with seed 2; m = 4: 0.79x), asserted < 0.9x. Both runs see the
     same noise, so the ratio varies far less than the std estimates over 1200 samples."""
     model = load_model(MODEL)
     A, B, C = model._A, model.B[:, 0], model.C[0]
@@ -283,6 +326,9 @@ def test_python_and_c_controllers_give_the_same_commands(project_fmus, tmp_path)
     assert s_py["complete"] and s_c["complete"]
     assert np.max(np.abs(r_py["Controller.F_cmd"] - r_c["Controller.F_cmd"])) <= 1e-6
     assert np.array_equal(r_py["Controller.status"], r_c["Controller.status"])
+    # the learning schedule settles in the run (24.5 s), at the same sample in both
+    assert np.array_equal(r_py["Controller.settled"], r_c["Controller.settled"])
+    assert r_py["Controller.settled"][-1] == 1
     # and the MPC does its job: M1 far steadier than without support
     assert s_py["metrics"]["M1_std_Nm"] < 0.1 * 6.0
 
@@ -316,7 +362,7 @@ def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus, ma
 
 def test_clean_sensor_mpc_learns_below_the_blocked_plan_floor(project_fmus, tmp_path):
     """`mpc` without sensor noise (ControllerC, tuned for a clean sensor: r_move 1e-5,
-    r_period 3e-4): deciding corrections to last period's commands, the MPC learns the
+    r_period 3e-4, no settling: there is no noise to average): deciding corrections to last period's commands, the MPC learns the
     periodic support from cycle to cycle; the sixth cycle from 12 s (42-48 s) measured
     0.0025 N*m (rank-66 surrogate: 0.0032). The earlier form (a plan of blocked absolute
     commands) stopped at 0.0072 N*m. Asserted: below 0.0045 N*m, and no solver failure."""
@@ -324,7 +370,7 @@ def test_clean_sensor_mpc_learns_below_the_blocked_plan_floor(project_fmus, tmp_
     text = (mpc_with_controller_c(project_fmus)
             .replace("stop = 60.0", "stop = 48.0")
             .replace('"Task.M1_noise_std" = 0.05', '"Task.M1_noise_std" = 0.0')
-            + '"Controller.r_move" = 1e-5\n"Controller.r_period" = 3e-4\n')
+            + '"Controller.r_move" = 1e-5\n"Controller.r_period" = 3e-4\n"Controller.settle_ratio" = 0\n')
     summary, res = run_scenario(write_toml(tmp_path / "clean.toml", text), None)
     assert summary["complete"]
     cycle = (res["time"] >= 42.0) & (res["time"] < 48.0)
@@ -403,12 +449,8 @@ def test_controller_c_allocates_only_at_instantiation(project_fmus):
     assert status == 0 and 0.0 <= F <= 150.0
 
 
-@pytest.mark.parametrize("name, value", [("memory_smoothing", -1), ("memory_smoothing", 17),
-                                         ("max_attempts", 0), ("max_attempts", 9)])
-def test_integer_settings_out_of_range_are_refused(project_fmus, name, value):
-    """Both controllers refuse a filter half-width outside 0..16 (ControllerC's kernel
-    buffer is fixed) and a number of solve attempts outside 1..8 (SOLVE_ATTEMPTS) at
-    initialisation; the Python one names the parameter."""
+def assert_both_controllers_refuse(project_fmus, name, value):
+    """SampledMPC raises a ValueError naming `name`; ControllerC fails its initialisation."""
     from cosim.components import Component, FMUError
     with pytest.raises(ValueError, match=name):
         SampledMPC(load_model(MODEL), MpcSettings(**{name: value}))
@@ -420,3 +462,20 @@ def test_integer_settings_out_of_range_are_refused(project_fmus, name, value):
     with pytest.raises(FMUError):
         c.exit_initialization()
     c.terminate_and_free()
+
+
+@pytest.mark.parametrize("name, value", [("memory_smoothing", -1), ("memory_smoothing", 17),
+                                         ("max_attempts", 0), ("max_attempts", 9)])
+def test_integer_settings_out_of_range_are_refused(project_fmus, name, value):
+    """Both controllers refuse a filter half-width outside 0..16 (ControllerC's kernel
+    buffer is fixed) and a number of solve attempts outside 1..8 (SOLVE_ATTEMPTS) at
+    initialisation; the Python one names the parameter."""
+    assert_both_controllers_refuse(project_fmus, name, value)
+
+
+@pytest.mark.parametrize("name, value", [("settle_ratio", 1.5), ("settle_ratio", -0.1),
+                                         ("r_move_settled", -1e-3), ("r_period_settled", -1e-3)])
+def test_learning_schedule_settings_out_of_range_are_refused(project_fmus, name, value):
+    """A settle ratio outside 0..1 or a negative settled weight is refused at initialisation
+    by both controllers (the Python one names the parameter)."""
+    assert_both_controllers_refuse(project_fmus, name, value)

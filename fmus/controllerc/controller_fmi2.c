@@ -74,6 +74,9 @@ typedef struct {
     double active_out[N_MOVES];  /* the new solution's */
     double lam_start[N_MOVES];   /* the initial active set of the attempt being tried */
     double u_last, weights[9];   /* the QP's parameter vector w, as models/mpc.py */
+    /* learning schedule (models/mpc.py LearningSchedule) */
+    int settled, sched_n;
+    double sched_sum, sched_last_rms, sched_settled_rms;
     const casadi_real **arg;
     casadi_real **res;
     casadi_int *iw;
@@ -144,6 +147,37 @@ void fmi2FreeInstance(fmi2Component comp) {
     c->cb.freeMemory(c);
 }
 
+/* -- learning schedule: as models/mpc.py LearningSchedule, the same sums in the same order -- */
+#define UNSETTLE 2.0
+
+static void schedule_reset(Instance *c) {
+    c->settled = 0;
+    c->sched_sum = 0.0; c->sched_n = 0;
+    c->sched_last_rms = c->sched_settled_rms = HUGE_VAL;
+}
+
+/* the fast or the settled weights into the QP's parameter vector */
+static void set_learning_weights(Instance *c) {
+    c->weights[1] = c->settled ? c->real[VR_r_move_settled] : c->real[VR_r_move];
+    c->weights[8] = c->settled ? c->real[VR_r_period_settled] : c->real[VR_r_period];
+}
+
+/* account the tracking error e of one MPC sample */
+static void schedule_update(Instance *c, double e) {
+    double rms, bound;
+    if (PERIOD == 0 || c->real[VR_settle_ratio] == 0.0) return;
+    c->sched_sum += e * e;
+    c->sched_n++;
+    bound = UNSETTLE * c->sched_settled_rms;
+    if (c->settled && c->sched_sum > bound * bound * PERIOD) { schedule_reset(c); return; }
+    if (c->sched_n == PERIOD) {
+        rms = sqrt(c->sched_sum / PERIOD);
+        if (c->settled) c->sched_settled_rms = fmin(c->sched_settled_rms, rms);
+        else if (rms > c->real[VR_settle_ratio] * c->sched_last_rms) { c->settled = 1; c->sched_settled_rms = rms; }
+        c->sched_last_rms = rms; c->sched_sum = 0.0; c->sched_n = 0;
+    }
+}
+
 static void reset_state(Instance *c, double t0) {
     c->t0 = t0; c->k_next = 0;
     c->sum = 0.0; c->count = 0; c->bad = 0; c->last_finite = 0.0;
@@ -153,7 +187,9 @@ static void reset_state(Instance *c, double t0) {
     memset(c->active, 0, sizeof c->active);
     c->first = 0;
     c->status = STATUS_WARMING_UP;
+    schedule_reset(c);
     c->real[VR_F_cmd] = 0.0; c->real[VR_solve_time] = 0.0; c->integer[VR_status] = STATUS_WARMING_UP;
+    c->integer[VR_settled] = 0;
 }
 
 fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean tolDef, fmi2Real tol, fmi2Real t0, fmi2Boolean stopDef,
@@ -195,9 +231,10 @@ static int check_configuration(Instance *c) {
     }
     if (!(c->real[VR_F_cap] > 0) || !(c->real[VR_rate_limit] > 0) || !(c->real[VR_q_track] > 0) ||
         !(c->real[VR_r_move] >= 0) || !(c->real[VR_r_period] >= 0) || !(c->real[VR_M1_min] < c->real[VR_M1_max]) ||
-        !(c->real[VR_warmup_gain] >= 0)) {
-        logf_(c, fmi2Error, "ControllerC: F_cap, rate_limit, q_track must be > 0, r_move, r_period and warmup_gain "
-              ">= 0, M1_min < M1_max");
+        !(c->real[VR_warmup_gain] >= 0) || !(c->real[VR_r_move_settled] >= 0) ||
+        !(c->real[VR_r_period_settled] >= 0) || !(c->real[VR_settle_ratio] >= 0 && c->real[VR_settle_ratio] <= 1)) {
+        logf_(c, fmi2Error, "ControllerC: F_cap, rate_limit, q_track must be > 0, r_move, r_period, r_move_settled, "
+              "r_period_settled and warmup_gain >= 0, settle_ratio in 0..1, M1_min < M1_max");
         return 0;
     }
     return 1;
@@ -218,14 +255,13 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
     Instance *c = (Instance *)comp;
     if (!check_configuration(c)) { c->mode = MODE_ERROR; return fmi2Error; }
     c->weights[0] = c->real[VR_q_track];
-    c->weights[1] = c->real[VR_r_move];
     c->weights[2] = c->real[VR_F_cap];
     c->weights[3] = c->real[VR_rate_limit] * MODEL_DT;
     c->weights[4] = c->real[VR_M1_min];
     c->weights[5] = c->real[VR_M1_max];
     c->weights[6] = W_SLACK;
     c->weights[7] = W_SLACK_L1;
-    c->weights[8] = c->real[VR_r_period];
+    set_learning_weights(c);   /* weights[1], weights[8]: r_move, r_period (fast to begin with) */
     set_kernel(c, c->integer[VR_memory_smoothing]);
     c->mode = MODE_STEP;
     return fmi2OK;
@@ -400,6 +436,8 @@ static double mpc_decide(Instance *c, double r) {
     int i, j, n, flag, finite = 1;
     if (c->y.n < HISTORY || c->u.n < HISTORY)       /* warming up: the window is not full yet */
         return warm_up(c, c->y.raw[c->y.head], r);
+    schedule_update(c, c->y.raw[c->y.head] - r);
+    set_learning_weights(c);
     window_state(c);
     c->arg[0] = c->x; c->arg[1] = &r; c->arg[2] = &c->u_last; c->arg[3] = c->weights;
     c->res[0] = c->z_out; c->res[1] = &c->u_next; c->res[2] = &c->violation; c->res[3] = &c->saturated;
@@ -443,10 +481,17 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean no
     c->sum = 0.0; c->count = 0; c->bad = 0;
     c->last_finite = mean;
     push(c, &c->y, mean);
-    u = bad ? ramp_down(c, STATUS_INPUT_NOT_FINITE) : mpc_decide(c, r);
+    if (bad) {
+        schedule_reset(c);
+        set_learning_weights(c);
+        u = ramp_down(c, STATUS_INPUT_NOT_FINITE);
+    } else {
+        u = mpc_decide(c, r);
+    }
     push(c, &c->u, u);
     c->real[VR_F_cmd] = u;
     c->integer[VR_status] = c->status;
+    c->integer[VR_settled] = c->settled;
     return fmi2OK;
 }
 
