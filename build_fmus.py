@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import os
 import re
 import shutil
 import sys
@@ -139,8 +140,11 @@ def identify_default_model(fmu_dir: Path) -> Path:
         scenario.write_text(_sysid_with_fmus(fmu_dir, slots))
         subprocess.run(run + ["run", str(scenario), "--out", str(results), "--force", "--quiet", "--no-plots"],
                        check=True, cwd=ROOT)
+    # one BLAS thread: the fit's SVD and least squares round differently with 1 and 2
+    # threads (1e-14 in A, 1e-12 N in the MPC's commands), and `taskset` changes the count
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     subprocess.run(run + ["identify", str(results / "results.csv"), *MODEL_IDENTIFY, "--out", str(model),
-                          "--force"], check=True, cwd=ROOT)
+                          "--force"], check=True, cwd=ROOT, env=env)
     stamp.write_text(json.dumps(MODEL_IDENTIFY))
     return model
 
