@@ -94,8 +94,8 @@ class SolveAttempt(NamedTuple):
 # steps of bench_mpc.py's solve-time run, weighted on 0.3 %; the unweighted warm start
 # stays as the last attempt. bench/bench_mpc_solver.py (30 s of the identification
 # torque replayed open loop): with the default tuning 2.3 % of the steps need a fallback
-# and none fails; with r_move 1e-5, 10.6 % and 0.4 % (qpOASES solves those); every
-# solution equals qpOASES's within 2e-12 N. After a step whose whole plan lay on the
+# and none fails; with r_move 1e-5, 10.0 % and 0.3 % (qpOASES solves those); every
+# solution equals qpOASES's within 4e-12 N. After a step whose whole plan lay on the
 # lower (upper) bounds the next one starts with that active set (FIRST_ATTEMPT).
 # The C controller tries the same list in the same order (mpc_config.h).
 WARM = SolveAttempt(True, 1.0, 1 / 30, "")
