@@ -147,8 +147,8 @@ void fmi2FreeInstance(fmi2Component comp) {
     c->cb.freeMemory(c);
 }
 
-/* -- learning schedule: as models/mpc.py LearningSchedule, the same sums in the same order -- */
-#define UNSETTLE 2.0
+/* -- learning schedule: as models/mpc.py LearningSchedule, the same sums in the same order
+   (UNSETTLE from mpc_config.h) -- */
 
 static void schedule_reset(Instance *c) {
     c->settled = 0;
