@@ -662,8 +662,7 @@ class SampledMPC:
         self.history.push_output(mean)
         x = None if bad else self.history.state()
         if bad:
-            self.schedule.reset()
-            self.mpc.set_settled(False)
+            self.schedule.reset()   # the weights follow at the next solve
             u = self.mpc._ramp_down(MpcStatus.INPUT_NOT_FINITE)
         elif x is None:
             u = self.mpc.warm_up(mean, r)

@@ -482,8 +482,7 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean no
     c->last_finite = mean;
     push(c, &c->y, mean);
     if (bad) {
-        schedule_reset(c);
-        set_learning_weights(c);
+        schedule_reset(c);   /* the weights follow at the next solve (mpc_decide) */
         u = ramp_down(c, STATUS_INPUT_NOT_FINITE);
     } else {
         u = mpc_decide(c, r);
