@@ -12,7 +12,9 @@
    and the same ILC started from the last cycle of the clean-sensor MPC's
    force, repeated: the oracle is the better of the two.
    The MPC also runs without sensor noise (the oracle uses no sensor), and the
-   std per task cycle shows how the repetitive MPC converges from its start.
+   std per task cycle shows how the repetitive MPC converges from its start. Over
+   the last four cycles (36-60 s) the residual is split into what repeats every
+   cycle and the rest, and into frequency bands: where what is left lies.
 2. The MPC with +0.5 kg payload, muscles 20 % weaker than the task controller
    assumes, and 4x the sensor noise: stable, within limits, the same figures;
    and a 180 s run (30 task cycles): the M1 std of every cycle.
@@ -41,7 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from cosim.cli import exit_process  # noqa: E402
-from cosim.metrics import whole_cycles  # noqa: E402
+from cosim.metrics import RESIDUAL_BANDS_HZ, residual_split, whole_cycles  # noqa: E402
 from cosim.runner import run_scenario  # noqa: E402
 from models.mpc import MpcSettings, SurrogateMPC  # noqa: E402
 from models.sysid import load_model  # noqa: E402
@@ -54,6 +56,8 @@ REF = -4.859            # as in cosim/scenarios/mpc.toml
 LEAD = 0.008 + 1 / (2 * np.pi * 8.0)   # the cobot's transport delay + lag time constant
 SAMPLE = 0.01           # s, the controller's sample period: F_cmd changes at most once per sample
 LONG_STOP = 180.0       # s, the long run (30 task cycles)
+RESIDUAL_BANDS = [f"{lo:g}-{hi:g} Hz" for lo, hi in RESIDUAL_BANDS_HZ]   # the keys of residual_split
+STEADY_CYCLES = 4       # the window's last task cycles (36-60 s): what is left once the MPC has learnt
 NOISE = '"Task.M1_noise_std" = 0.05\n"Task.seed" = 21\n'   # the sensor of `mpc`
 
 
@@ -83,6 +87,15 @@ def m1_std_per_cycle(result, period: float = 6.0, t_from: float = T_FROM, t_stop
     t = result["time"]
     return [float(np.std(result["Task.M1"][(t >= c0 - 1e-9) & (t < c0 + period - 1e-9)]))
             for c0 in np.arange(t_from, t_stop - period + 1e-9, period)]
+
+
+def steady_state(result, cycles: int = STEADY_CYCLES, period: float = 6.0) -> dict:
+    """M1 over the window's last task cycles split into what repeats and what does not, and
+    into frequency bands (cosim.metrics.residual_split): where the residual lies."""
+    t = result["time"]
+    m = (t >= T_STOP - cycles * period - 1e-9) & (t < T_STOP - 1e-9)
+    dt = float(t[1] - t[0])
+    return {"from_s": T_STOP - cycles * period, **residual_split(result["Task.M1"][m], round(period / dt), dt)}
 
 
 def status_counts(result) -> dict[str, int]:
@@ -295,12 +308,16 @@ def main(argv=None) -> int:
     figures["oracle"]["from"] = "feed-forward" if orc is orc_ff else "clean-sensor MPC's last cycle"
     for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it", "oracle"):
         figures[name]["M1_std_per_cycle_Nm"] = m1_std_per_cycle(runs[name][0])
+        figures[name]["steady_state"] = steady_state(runs[name][0])
     u, m, o = (figures[k]["M1_std_Nm"] for k in ("unsupported", "MPC", "oracle"))
     figures["MPC"]["reduction_vs_unsupported_percent"] = 100 * (1 - m / u)
     figures["oracle"]["reduction_vs_unsupported_percent"] = 100 * (1 - o / u)
     figures["MPC"]["ratio_to_oracle"] = m / o
     for name in ("MPC, no sensor noise", "MPC, no sensor noise, tuned for it"):
         figures[name]["ratio_to_oracle"] = figures[name]["M1_std_Nm"] / o
+    o_steady = figures["oracle"]["steady_state"]["std_Nm"]
+    for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it"):
+        figures[name]["steady_state"]["ratio_to_oracle"] = figures[name]["steady_state"]["std_Nm"] / o_steady
     plot(out / "comparison.png", runs)
 
     robust = {}
@@ -341,6 +358,16 @@ def main(argv=None) -> int:
     lines += ["", "M1 std per task cycle from 12 s (N·m):"]
     for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it", "oracle"):
         lines.append(f"- {name}: " + ", ".join(f"{x:.4f}" for x in figures[name]["M1_std_per_cycle_Nm"]))
+    lines += ["", f"the last {STEADY_CYCLES} task cycles ({T_STOP - 6.0 * STEADY_CYCLES:.0f}-{T_STOP:.0f} s): M1 std, "
+              "the part that repeats every cycle and the rest, and by band (N·m; each split adds in squares):", "",
+              "| run | std | / oracle | repeats | rest | " + " | ".join(RESIDUAL_BANDS) + " |",
+              "|---|---|---|---|---|" + "---|" * len(RESIDUAL_BANDS)]
+    for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it", "oracle"):
+        st = figures[name]["steady_state"]
+        ratio = f"{st['ratio_to_oracle']:.2f}" if "ratio_to_oracle" in st else "1"
+        bands = " | ".join(f"{st['band_rms_Nm'][b]:.4f}" for b in RESIDUAL_BANDS)
+        lines.append(f"| {name} | {st['std_Nm']:.4f} | {ratio} | {st['periodic_Nm']:.4f} | "
+                     f"{st['non_periodic_Nm']:.4f} | {bands} |")
     lines += ["", "| MPC variant | M1 std unsupported | M1 std MPC | reduction | F_cmd range (N) | status counts |",
               "|---|---|---|---|---|---|"]
     for name, r in robust.items():

@@ -76,3 +76,29 @@ def scenario_metrics(result: np.ndarray, overrides: dict[str, str] | None = None
         out["hand_tracking_rms_m"] = float(np.sqrt(np.mean(e ** 2)))
         out["hand_tracking_max_m"] = float(np.max(e))
     return out
+
+
+RESIDUAL_BANDS_HZ = ((0.0, 3.0), (3.0, 8.0), (8.0, 20.0), (20.0, np.inf))   # below / within / above the
+# cobot's force bandwidth (8 Hz); the top band holds what a 10 ms controller barely shapes
+
+
+def residual_split(y: np.ndarray, cycle_length: int, dt: float, bands_hz=RESIDUAL_BANDS_HZ) -> dict:
+    """Where the deviation of y from its mean lies, over whole task cycles of cycle_length
+    samples (len(y) a multiple of it): in the mean cycle (`periodic_Nm`, what repeats from
+    cycle to cycle; it also holds 1/sqrt(cycles) of the rest) and the deviations from it
+    (`non_periodic_Nm`), and in frequency bands (`band_rms_Nm`, by Parseval). Both splits
+    add in squares to the std."""
+    y = np.asarray(y, float)
+    if cycle_length < 1 or len(y) < cycle_length or len(y) % cycle_length:
+        raise ValueError(f"residual_split: {len(y)} samples are not whole cycles of {cycle_length}")
+    e = y - y.mean()
+    cycles = e.reshape(-1, cycle_length)
+    mean_cycle = cycles.mean(axis=0)
+    n = len(e)
+    power = np.abs(np.fft.rfft(e)) ** 2
+    power[1:(n + 1) // 2] *= 2.0          # one-sided: every bin but DC (and Nyquist, n even) twice
+    freq = np.fft.rfftfreq(n, dt)
+    bands = {f"{lo:g}-{hi:g} Hz": float(np.sqrt(power[(freq >= lo) & (freq < hi)].sum()) / n)
+             for lo, hi in bands_hz}
+    return {"std_Nm": float(e.std()), "periodic_Nm": float(mean_cycle.std()),
+            "non_periodic_Nm": float((cycles - mean_cycle).std()), "band_rms_Nm": bands}
