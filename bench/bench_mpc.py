@@ -21,7 +21,8 @@
 3. Solve time per controller step, median and 99th percentile: the Python
    controller (SurrogateMPC.step; and SampledMPC.step at its sample instants, the
    whole work of a sample) and ControllerC's fmi2DoStep at its sample instants
-   (ctypes call timed around the FMU, and the FMU's own solve_time).
+   (ctypes call timed around the FMU, and the FMU's own solve_time; three replays,
+   pooled and each).
 
 Writes results/mpc_report/{summary.json, report.md, comparison.png}.
 
@@ -167,41 +168,50 @@ def python_solve_times(n: int = 1500) -> np.ndarray:
     return np.array(times[50:])
 
 
-def c_step_times(mpc_result) -> tuple[np.ndarray, np.ndarray]:
-    """fmi2DoStep of ControllerC at its sample instants, fed the torque of an MPC run."""
+C_REPLAYS = 3   # ControllerC's timing replays: a VM's jitter (steal time) moves a single replay's p99
+
+
+def c_step_times(mpc_result, replays: int = C_REPLAYS) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """fmi2DoStep of ControllerC at its sample instants, fed the torque of an MPC run; each
+    replay on a new instance: (wall times, the FMU's own solve_time) per replay."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
     import ctypes
     path = str(FMUS / "ControllerC.fmu")
     md = read_model_description(path)
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier="ControllerC", instanceName="c")
-    fmu.instantiate()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.setReal([vr["M1_ref"]], [REF])
-    fmu.exitInitializationMode()
-    raw = fmu._functions
-    do_step, set_real, get_real = raw["fmi2DoStep"], raw["fmi2SetReal"], raw["fmi2GetReal"]
-    c = fmu.component
-    vin = (ctypes.c_uint * 1)(vr["M1_meas"])
-    vout = (ctypes.c_uint * 1)(vr["solve_time"])
-    val, st = (ctypes.c_double * 1)(), (ctypes.c_double * 1)()
-    wall, internal = [], []
+    unzipped = extract(path)
     m1 = mpc_result["Task.M1_meas"]
-    for k in range(len(m1) - 1):
-        val[0] = m1[k]
-        set_real(c, vin, 1, val)
-        t0 = time.perf_counter_ns()
-        do_step(c, k * 0.001, 0.001, 1)
-        dt_ns = time.perf_counter_ns() - t0
-        if k % 10 == 0 and k * 0.001 > 7.0:      # sample instants once the window is full
-            get_real(c, vout, 1, st)
-            wall.append(dt_ns * 1e-9)
-            internal.append(st[0])
-    fmu.terminate()
-    fmu.freeInstance()
-    return np.array(wall), np.array(internal)
+    walls, internals = [], []
+    for _ in range(replays):
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier="ControllerC", instanceName="c")
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.setReal([vr["M1_ref"]], [REF])
+        fmu.exitInitializationMode()
+        raw = fmu._functions
+        do_step, set_real, get_real = raw["fmi2DoStep"], raw["fmi2SetReal"], raw["fmi2GetReal"]
+        c = fmu.component
+        vin = (ctypes.c_uint * 1)(vr["M1_meas"])
+        vout = (ctypes.c_uint * 1)(vr["solve_time"])
+        val, st = (ctypes.c_double * 1)(), (ctypes.c_double * 1)()
+        wall, internal = [], []
+        for k in range(len(m1) - 1):
+            val[0] = m1[k]
+            set_real(c, vin, 1, val)
+            t0 = time.perf_counter_ns()
+            do_step(c, k * 0.001, 0.001, 1)
+            dt_ns = time.perf_counter_ns() - t0
+            if k % 10 == 0 and k * 0.001 > 7.0:      # sample instants once the window is full
+                get_real(c, vout, 1, st)
+                wall.append(dt_ns * 1e-9)
+                internal.append(st[0])
+        fmu.terminate()
+        fmu.freeInstance()
+        walls.append(np.array(wall))
+        internals.append(np.array(internal))
+    return walls, internals
 
 
 def python_step_times(mpc_result) -> np.ndarray:
@@ -250,10 +260,13 @@ def timing(mpc_result) -> dict:
     t_py = python_solve_times()
     t_py_step = python_step_times(mpc_result)
     wall_c, internal_c = c_step_times(mpc_result)
+    # the pooled figures over all replays, and each replay's (the spread)
+    c_wall = {**stats(np.concatenate(wall_c)), "per_replay": [stats(w) for w in wall_c]}
+    c_internal = {**stats(np.concatenate(internal_c)), "per_replay": [stats(w) for w in internal_c]}
     return {"horizon_s": 0.5, "horizon_steps": 50, "n_moves": 10, "model_states": model.nx,
             "model_rank": model.meta.get("rank"), "model_period_samples": model.meta.get("period_samples"),
             "python_SurrogateMPC_step": stats(t_py), "python_SampledMPC_step": stats(t_py_step),
-            "ControllerC_fmi2DoStep": stats(wall_c), "ControllerC_internal_solve_time": stats(internal_c)}
+            "ControllerC_fmi2DoStep": c_wall, "ControllerC_internal_solve_time": c_internal}
 
 
 def timing_line(timing: dict) -> str:
@@ -262,8 +275,9 @@ def timing_line(timing: dict) -> str:
     return (f"solve time per step (horizon 0.5 s = 50 steps, 10 moves, {timing['model_states']}-state surrogate): "
             f"Python median {py['median_us']:.0f} us, p99 {py['p99_us']:.0f} us (whole sample step with history "
             f"and window state: median {ps['median_us']:.0f} us, p99 {ps['p99_us']:.0f} us); ControllerC fmi2DoStep median "
-            f"{c['median_us']:.1f} us, p99 {c['p99_us']:.1f} us (internal solve median {ci['median_us']:.1f} us, "
-            f"p99 {ci['p99_us']:.1f} us)")
+            f"{c['median_us']:.1f} us, p99 {c['p99_us']:.1f} us over {len(c['per_replay'])} replays (each: p99 "
+            + " / ".join(f"{r['p99_us']:.1f}" for r in c["per_replay"]) + f" us; internal solve median "
+            f"{ci['median_us']:.1f} us, p99 {ci['p99_us']:.1f} us)")
 
 
 def main(argv=None) -> int:
