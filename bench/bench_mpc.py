@@ -14,7 +14,9 @@
    The MPC also runs without sensor noise (the oracle uses no sensor), and the
    std per task cycle shows how the repetitive MPC converges from its start. Over
    the last four cycles (36-60 s) the residual is split into what repeats every
-   cycle and the rest, and into frequency bands: where what is left lies.
+   cycle and the rest, and into frequency bands: where what is left lies. And a
+   lower bound: the best a controller could do that knows the plant exactly but
+   the task's torque only through the sensor (cosim.metrics.periodic_learning_bound).
 2. The MPC with +0.5 kg payload, muscles 20 % weaker than the task controller
    assumes, and 4x the sensor noise: stable, within limits, the same figures;
    and a 180 s run (30 task cycles): the M1 std of every cycle.
@@ -44,7 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from cosim.cli import exit_process  # noqa: E402
-from cosim.metrics import RESIDUAL_BANDS_HZ, residual_split, whole_cycles  # noqa: E402
+from cosim.metrics import RESIDUAL_BANDS_HZ, periodic_learning_bound, residual_split, whole_cycles  # noqa: E402
 from cosim.runner import run_scenario  # noqa: E402
 from models.mpc import MpcSettings, SurrogateMPC  # noqa: E402
 from models.sysid import load_model  # noqa: E402
@@ -97,6 +99,27 @@ def steady_state(result, cycles: int = STEADY_CYCLES, period: float = 6.0) -> di
     m = (t >= T_STOP - cycles * period - 1e-9) & (t < T_STOP - 1e-9)
     dt = float(t[1] - t[0])
     return {"from_s": T_STOP - cycles * period, **residual_split(result["Task.M1"][m], round(period / dt), dt)}
+
+
+def learning_bound(unsupported, mpc, floor_above: float, band_hz=(0.0, 20.0), period: float = 6.0) -> dict:
+    """The best any controller could do that knows the plant exactly but the task's torque only
+    through the sensor of `mpc` (cosim.metrics.periodic_learning_bound): per task cycle of the
+    window, having seen the whole periods before it, plus floor_above (the oracle's residual
+    above the band) in squares; and over the window."""
+    t = unsupported["time"]
+    one = (t >= T_FROM - 1e-9) & (t < T_FROM + period - 1e-9)
+    tm = mpc["time"]
+    window = (tm >= T_FROM - 1e-9) & (tm < T_STOP - 1e-9)
+    starts = np.arange(T_FROM, T_STOP - period + 1e-9, period)
+    seen = np.floor(starts / period + 1e-9)
+    b = periodic_learning_bound(unsupported["Task.M1"][one] - REF, (mpc["Task.M1_meas"] - mpc["Task.M1"])[window],
+                                float(t[1] - t[0]), seen, band_hz)
+    out = {**b, "floor_above_band_Nm": floor_above}
+    for kind in ("unbiased", "wiener"):
+        per_cycle = np.hypot(b[f"{kind}_Nm"], floor_above)
+        out[f"{kind}_per_cycle_Nm"] = per_cycle.tolist()
+        out[f"{kind}_window_Nm"] = float(np.sqrt(np.mean(per_cycle ** 2)))
+    return out
 
 
 def status_counts(result) -> dict[str, int]:
@@ -332,6 +355,15 @@ def main(argv=None) -> int:
     o_steady = figures["oracle"]["steady_state"]["std_Nm"]
     for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it"):
         figures[name]["steady_state"]["ratio_to_oracle"] = figures[name]["steady_state"]["std_Nm"] / o_steady
+    # no controller that learns the task's torque from this sensor can do better than this
+    bound = learning_bound(unsup, mpc, figures["oracle"]["steady_state"]["band_rms_Nm"][RESIDUAL_BANDS[-1]])
+    target = 1.5 * o
+    bound["periods_needed_for_1.5x_oracle"] = (
+        float(bound["noise_per_period_Nm"] ** 2 / (target ** 2 - bound["floor_above_band_Nm"] ** 2))
+        if target > bound["floor_above_band_Nm"] else None)
+    for kind in ("unbiased", "wiener"):
+        bound[f"{kind}_window_ratio_to_oracle"] = bound[f"{kind}_window_Nm"] / o
+    figures["learning bound"] = bound
     plot(out / "comparison.png", runs)
 
     robust = {}
@@ -382,6 +414,16 @@ def main(argv=None) -> int:
         bands = " | ".join(f"{st['band_rms_Nm'][b]:.4f}" for b in RESIDUAL_BANDS)
         lines.append(f"| {name} | {st['std_Nm']:.4f} | {ratio} | {st['periodic_Nm']:.4f} | "
                      f"{st['non_periodic_Nm']:.4f} | {bands} |")
+    lb = figures["learning bound"]
+    needed = lb["periods_needed_for_1.5x_oracle"]
+    lines += ["", "lower bound for any controller that knows the plant exactly but the task's torque only through "
+              f"this sensor (0-20 Hz; above, the oracle's {lb['floor_above_band_Nm']:.4f}): the noise of one period "
+              f"in the band is {lb['noise_per_period_Nm']:.4f} N·m; per cycle, averaging the periods seen: "
+              + ", ".join(f"{x:.4f}" for x in lb["unbiased_per_cycle_Nm"])
+              + f"; over the window {lb['unbiased_window_Nm']:.4f} = {lb['unbiased_window_ratio_to_oracle']:.2f}x "
+              f"the oracle; knowing each line's power in advance {lb['wiener_window_Nm']:.4f} = "
+              f"{lb['wiener_window_ratio_to_oracle']:.2f}x; 1.5x the oracle needs "
+              + (f"{needed:.0f} periods seen (averaging)" if needed is not None else "a lower floor above 20 Hz")]
     lines += ["", "| MPC variant | M1 std unsupported | M1 std MPC | reduction | F_cmd range (N) | status counts |",
               "|---|---|---|---|---|---|"]
     for name, r in robust.items():

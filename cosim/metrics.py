@@ -102,3 +102,44 @@ def residual_split(y: np.ndarray, cycle_length: int, dt: float, bands_hz=RESIDUA
              for lo, hi in bands_hz}
     return {"std_Nm": float(e.std()), "periodic_Nm": float(mean_cycle.std()),
             "non_periodic_Nm": float((cycles - mean_cycle).std()), "band_rms_Nm": bands}
+
+
+def _line_powers(x: np.ndarray, period: int) -> np.ndarray:
+    """One-sided mean-square power of each line k/(period*dt) of x's periods, averaged over
+    the whole periods in x (x minus its mean); lines sum to x's variance per period."""
+    segs = np.asarray(x, float)[: len(x) // period * period].reshape(-1, period)
+    p = np.mean([np.abs(np.fft.rfft(s - s.mean())) ** 2 for s in segs], axis=0)
+    p[1:(period + 1) // 2] *= 2.0
+    return p / period ** 2
+
+
+def periodic_learning_bound(disturbance: np.ndarray, noise: np.ndarray, dt: float, periods_seen,
+                            band_hz: tuple[float, float] = (0.0, 20.0)) -> dict:
+    """Lower bounds on the rms error, within band_hz, of any controller that knows a periodic
+    disturbance only through a noisy sensor, after it has seen n of its periods (periods_seen).
+
+    disturbance: one period of what the support must cancel; noise: a record of the sensor's
+    noise at the same sampling, whole periods of it (its line powers are averaged over them).
+    Per line of the period's spectrum, D the disturbance's power and N the noise's in one period:
+      `unbiased_Nm`: the line estimated from the n periods seen, without a prior: N/n
+          (Cramer-Rao for a sinusoid's amplitude in Gaussian noise, which averaging attains);
+      `wiener_Nm`: with each line's power D known in advance (shrinking weak lines):
+          D (N/n) / (D + N/n).
+    The rms sums these over the band's lines: the best a controller that knows the plant
+    exactly could cancel. Errors outside the band (what a support cannot shape) add in squares."""
+    d = np.asarray(disturbance, float)
+    period = len(d)
+    if len(noise) < period:
+        raise ValueError(f"periodic_learning_bound: the noise record ({len(noise)} samples) is shorter than "
+                         f"one period ({period})")
+    D, N = _line_powers(d, period), _line_powers(noise, period)
+    f = np.fft.rfftfreq(period, dt)
+    band = (f > 0) & (f >= band_hz[0]) & (f < band_hz[1])     # the std ignores the mean (DC)
+    D, N = D[band], N[band]
+    n = np.asarray(periods_seen, float)
+    if np.any(n < 1):
+        raise ValueError(f"periodic_learning_bound: periods_seen must be >= 1, got {list(periods_seen)}")
+    unbiased = np.sqrt(N.sum() / n)
+    wiener = np.sqrt([np.sum(D * (N / k) / (D + N / k)) for k in n])
+    return {"band_hz": list(band_hz), "periods_seen": n.tolist(), "noise_per_period_Nm": float(np.sqrt(N.sum())),
+            "unbiased_Nm": unbiased.tolist(), "wiener_Nm": wiener.tolist()}
