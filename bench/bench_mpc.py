@@ -61,7 +61,8 @@ SAMPLE = 0.01           # s, the controller's sample period: F_cmd changes at mo
 LONG_STOP = 180.0       # s, the long run (30 task cycles)
 RESIDUAL_BANDS = [f"{lo:g}-{hi:g} Hz" for lo, hi in RESIDUAL_BANDS_HZ]   # the keys of residual_split
 STEADY_CYCLES = 4       # the window's last task cycles (36-60 s): what is left once the MPC has learnt
-NOISE = '"Task.M1_noise_std" = 0.05\n"Task.seed" = 21\n'   # the sensor of `mpc`
+NOISE_STD = 0.05        # N*m, the sensor of `mpc`
+NOISE = f'"Task.M1_noise_std" = {NOISE_STD}\n"Task.seed" = 21\n'
 
 
 RECORD = ["Task.M1", "Task.M1_meas", "Task.phase", "Cobot.F_sup", "Cobot.F_demand", "Arm.x_hand", "Arm.z_hand",
@@ -363,6 +364,11 @@ def main(argv=None) -> int:
         if target > bound["floor_above_band_Nm"] else None)
     for kind in ("unbiased", "wiener"):
         bound[f"{kind}_window_ratio_to_oracle"] = bound[f"{kind}_window_Nm"] / o
+    # the averaging bound's noise part scales with the sensor's noise: the noise at which it reaches 1.5x
+    noise_part = bound["unbiased_window_Nm"] ** 2 - bound["floor_above_band_Nm"] ** 2
+    bound["sensor_noise_for_1.5x_Nm"] = (float(NOISE_STD * np.sqrt((target ** 2 - bound["floor_above_band_Nm"] ** 2)
+                                                             / noise_part)) if target > bound["floor_above_band_Nm"]
+                                         else None)
     figures["learning bound"] = bound
     plot(out / "comparison.png", runs)
 
@@ -423,7 +429,9 @@ def main(argv=None) -> int:
               + f"; over the window {lb['unbiased_window_Nm']:.4f} = {lb['unbiased_window_ratio_to_oracle']:.2f}x "
               f"the oracle; knowing each line's power in advance {lb['wiener_window_Nm']:.4f} = "
               f"{lb['wiener_window_ratio_to_oracle']:.2f}x; 1.5x the oracle needs "
-              + (f"{needed:.0f} periods seen (averaging)" if needed is not None else "a lower floor above 20 Hz")]
+              + (f"{needed:.0f} periods seen (averaging), or over the window a sensor noise of at most "
+                 f"{lb['sensor_noise_for_1.5x_Nm']:.3f} N·m (that of `mpc`: {NOISE_STD})" if needed is not None
+                 else "a lower floor above 20 Hz")]
     lines += ["", "| MPC variant | M1 std unsupported | M1 std MPC | reduction | F_cmd range (N) | status counts |",
               "|---|---|---|---|---|---|"]
     for name, r in robust.items():
