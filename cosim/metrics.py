@@ -4,6 +4,10 @@ Signals are found by role; the defaults name the slots of the test-stand
 system and a scenario's [metrics] table can point a role elsewhere, e.g.
 `shoulder_torque = "PLC.M1_meas"`. Roles whose columns were not recorded
 are skipped.
+
+Also the analyses the benches report on a residual: where it lies
+(`residual_split`) and how low any controller learning a periodic disturbance
+from a noisy sensor could bring it (`periodic_learning_bound`).
 """
 from __future__ import annotations
 
