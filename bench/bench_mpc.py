@@ -59,6 +59,7 @@ REF = -4.859            # as in cosim/scenarios/mpc.toml
 LEAD = 0.008 + 1 / (2 * np.pi * 8.0)   # the cobot's transport delay + lag time constant
 SAMPLE = 0.01           # s, the controller's sample period: F_cmd changes at most once per sample
 LONG_STOP = 180.0       # s, the long run (30 task cycles)
+TASK_PERIOD = 6.0       # s, one task cycle
 RESIDUAL_BANDS = [f"{lo:g}-{hi:g} Hz" for lo, hi in RESIDUAL_BANDS_HZ]   # the keys of residual_split
 STEADY_CYCLES = 4       # the window's last task cycles (36-60 s): what is left once the MPC has learnt
 NOISE_STD = 0.05        # N*m, the sensor of `mpc`
@@ -86,14 +87,15 @@ def m1_std(result) -> float:
     return float(np.std(r["Task.M1"][whole_cycles(r, "Task.phase")]))
 
 
-def m1_std_per_cycle(result, period: float = 6.0, t_from: float = T_FROM, t_stop: float = T_STOP) -> list[float]:
+def m1_std_per_cycle(result, period: float = TASK_PERIOD, t_from: float = T_FROM,
+                     t_stop: float = T_STOP) -> list[float]:
     """M1 std over each task cycle of the window: shows how the repetitive MPC converges."""
     t = result["time"]
     return [float(np.std(result["Task.M1"][(t >= c0 - 1e-9) & (t < c0 + period - 1e-9)]))
             for c0 in np.arange(t_from, t_stop - period + 1e-9, period)]
 
 
-def steady_state(result, cycles: int = STEADY_CYCLES, period: float = 6.0) -> dict:
+def steady_state(result, cycles: int = STEADY_CYCLES, period: float = TASK_PERIOD) -> dict:
     """M1 over the window's last task cycles split into what repeats and what does not, and
     into frequency bands (cosim.metrics.residual_split): where the residual lies."""
     t = result["time"]
@@ -102,7 +104,7 @@ def steady_state(result, cycles: int = STEADY_CYCLES, period: float = 6.0) -> di
     return {"from_s": T_STOP - cycles * period, **residual_split(result["Task.M1"][m], round(period / dt), dt)}
 
 
-def learning_bound(unsupported, mpc, floor_above: float, band_hz=(0.0, 20.0), period: float = 6.0) -> dict:
+def learning_bound(unsupported, mpc, floor_above: float, band_hz=(0.0, 20.0), period: float = TASK_PERIOD) -> dict:
     """The best any controller could do that knows the plant exactly but the task's torque only
     through the sensor of `mpc` (cosim.metrics.periodic_learning_bound): per task cycle of the
     window, having seen the whole periods before it, plus floor_above (the oracle's residual
@@ -166,7 +168,7 @@ def oracle(out: Path, unsupported, F0=None, tag: str = "oracle", max_iterations:
     return best, history
 
 
-def last_cycle_repeated(result, period: float = 6.0) -> np.ndarray:
+def last_cycle_repeated(result, period: float = TASK_PERIOD) -> np.ndarray:
     """The commanded force of the run's last task cycle, repeated at the same phase over the run."""
     t, F = result["time"], result["Controller.F_cmd"]
     last = t >= t[-1] - period + 1e-9
@@ -358,17 +360,14 @@ def main(argv=None) -> int:
         figures[name]["steady_state"]["ratio_to_oracle"] = figures[name]["steady_state"]["std_Nm"] / o_steady
     # no controller that learns the task's torque from this sensor can do better than this
     bound = learning_bound(unsup, mpc, figures["oracle"]["steady_state"]["band_rms_Nm"][RESIDUAL_BANDS[-1]])
-    target = 1.5 * o
-    bound["periods_needed_for_1.5x_oracle"] = (
-        float(bound["noise_per_period_Nm"] ** 2 / (target ** 2 - bound["floor_above_band_Nm"] ** 2))
-        if target > bound["floor_above_band_Nm"] else None)
     for kind in ("unbiased", "wiener"):
         bound[f"{kind}_window_ratio_to_oracle"] = bound[f"{kind}_window_Nm"] / o
-    # the averaging bound's noise part scales with the sensor's noise: the noise at which it reaches 1.5x
+    # what 1.5x the oracle leaves for the noise part of the averaging bound (N/n, and N scales with the
+    # sensor's noise squared): the periods it needs seen, or the sensor noise over the window
+    room = (1.5 * o) ** 2 - bound["floor_above_band_Nm"] ** 2
     noise_part = bound["unbiased_window_Nm"] ** 2 - bound["floor_above_band_Nm"] ** 2
-    bound["sensor_noise_for_1.5x_Nm"] = (float(NOISE_STD * np.sqrt((target ** 2 - bound["floor_above_band_Nm"] ** 2)
-                                                             / noise_part)) if target > bound["floor_above_band_Nm"]
-                                         else None)
+    bound["periods_needed_for_1.5x_oracle"] = float(bound["noise_per_period_Nm"] ** 2 / room) if room > 0 else None
+    bound["sensor_noise_for_1.5x_Nm"] = float(NOISE_STD * np.sqrt(room / noise_part)) if room > 0 else None
     figures["learning bound"] = bound
     plot(out / "comparison.png", runs)
 
@@ -410,8 +409,8 @@ def main(argv=None) -> int:
     lines += ["", "M1 std per task cycle from 12 s (N·m):"]
     for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it", "oracle"):
         lines.append(f"- {name}: " + ", ".join(f"{x:.4f}" for x in figures[name]["M1_std_per_cycle_Nm"]))
-    lines += ["", f"the last {STEADY_CYCLES} task cycles ({T_STOP - 6.0 * STEADY_CYCLES:.0f}-{T_STOP:.0f} s): M1 std, "
-              "the part that repeats every cycle and the rest, and by band (N·m; each split adds in squares):", "",
+    lines += ["", f"the last {STEADY_CYCLES} task cycles ({T_STOP - TASK_PERIOD * STEADY_CYCLES:.0f}-{T_STOP:.0f} s): "
+              "M1 std, the part that repeats every cycle and the rest, and by band (N·m; each split adds in squares):", "",
               "| run | std | / oracle | repeats | rest | " + " | ".join(RESIDUAL_BANDS) + " |",
               "|---|---|---|---|---|" + "---|" * len(RESIDUAL_BANDS)]
     for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it", "oracle"):

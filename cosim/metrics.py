@@ -86,6 +86,15 @@ RESIDUAL_BANDS_HZ = ((0.0, 3.0), (3.0, 8.0), (8.0, 20.0), (20.0, np.inf))   # be
 # cobot's force bandwidth (8 Hz); the top band holds what a 10 ms controller barely shapes
 
 
+def _line_powers(x: np.ndarray, period: int) -> np.ndarray:
+    """One-sided mean-square power of each line k/(period*dt) of x's periods, averaged over
+    the whole periods in x (x minus its mean); lines sum to x's variance per period."""
+    segs = np.asarray(x, float)[: len(x) // period * period].reshape(-1, period)
+    p = np.mean([np.abs(np.fft.rfft(s - s.mean())) ** 2 for s in segs], axis=0)
+    p[1:(period + 1) // 2] *= 2.0         # one-sided: every bin but DC (and Nyquist, period even) twice
+    return p / period ** 2
+
+
 def residual_split(y: np.ndarray, cycle_length: int, dt: float, bands_hz=RESIDUAL_BANDS_HZ) -> dict:
     """Where the deviation of y from its mean lies, over whole task cycles of cycle_length
     samples (len(y) a multiple of it): in the mean cycle (`periodic_Nm`, what repeats from
@@ -98,23 +107,11 @@ def residual_split(y: np.ndarray, cycle_length: int, dt: float, bands_hz=RESIDUA
     e = y - y.mean()
     cycles = e.reshape(-1, cycle_length)
     mean_cycle = cycles.mean(axis=0)
-    n = len(e)
-    power = np.abs(np.fft.rfft(e)) ** 2
-    power[1:(n + 1) // 2] *= 2.0          # one-sided: every bin but DC (and Nyquist, n even) twice
-    freq = np.fft.rfftfreq(n, dt)
-    bands = {f"{lo:g}-{hi:g} Hz": float(np.sqrt(power[(freq >= lo) & (freq < hi)].sum()) / n)
-             for lo, hi in bands_hz}
+    power = _line_powers(e, len(e))       # the whole record as one period: its bins
+    freq = np.fft.rfftfreq(len(e), dt)
+    bands = {f"{lo:g}-{hi:g} Hz": float(np.sqrt(power[(freq >= lo) & (freq < hi)].sum())) for lo, hi in bands_hz}
     return {"std_Nm": float(e.std()), "periodic_Nm": float(mean_cycle.std()),
             "non_periodic_Nm": float((cycles - mean_cycle).std()), "band_rms_Nm": bands}
-
-
-def _line_powers(x: np.ndarray, period: int) -> np.ndarray:
-    """One-sided mean-square power of each line k/(period*dt) of x's periods, averaged over
-    the whole periods in x (x minus its mean); lines sum to x's variance per period."""
-    segs = np.asarray(x, float)[: len(x) // period * period].reshape(-1, period)
-    p = np.mean([np.abs(np.fft.rfft(s - s.mean())) ** 2 for s in segs], axis=0)
-    p[1:(period + 1) // 2] *= 2.0
-    return p / period ** 2
 
 
 def periodic_learning_bound(disturbance: np.ndarray, noise: np.ndarray, dt: float, periods_seen,
