@@ -54,8 +54,8 @@ class Reference:
         self.mpc = mpc
         self.solver = None
 
-    def solve(self, x, r, u_prev) -> np.ndarray | None:
-        H, g, A, lba, uba, lbx, ubx = (np.array(v) for v in self.mpc.qp_data(x, r, u_prev, self.mpc.weights))
+    def solve(self, x, r, u_prev, d) -> np.ndarray | None:
+        H, g, A, lba, uba, lbx, ubx = (np.array(v) for v in self.mpc.qp_data(x, r, u_prev, self.mpc.weights, d))
         if self.solver is None:
             with contextlib.redirect_stdout(io.StringIO()):   # qpOASES prints its licence banner
                 self.solver = ca.conic("reference", "qpoases", {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()},
@@ -79,19 +79,19 @@ def replay(m1: np.ndarray, settings: MpcSettings, ref: float) -> dict:
         calls[0] += 1
         return solve(*args)
 
-    def checked(x, r):
+    def checked(x, r, d=0.0):
         nonlocal worst, compared, unsolved_reference, failed_solvable
         calls[0], u_prev = 0, mpc.u_last
-        u = step(x, r)
+        u = step(x, r, d)
         if calls[0] == 0:                       # warming up or input not finite: no QP
             return u
         failed = mpc.status == MpcStatus.SOLVER_FAILED
         attempts["all failed" if failed else str(calls[0])] += 1
         times.append(mpc.solve_time)
         if failed:
-            failed_solvable += reference.solve(x, r, u_prev) is not None
+            failed_solvable += reference.solve(x, r, u_prev, d) is not None
         elif calls[0] > 1 or len(times) % 10 == 0:
-            z_ref = reference.solve(x, r, u_prev)
+            z_ref = reference.solve(x, r, u_prev, d)
             if z_ref is None:
                 unsolved_reference += 1
             else:

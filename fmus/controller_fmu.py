@@ -41,6 +41,9 @@ PORTS = (
               "fraction of the period before; back to fast learning when it doubles; 0 = always fast"),
     parameter("r_move_settled", S.r_move_settled, "1", "r_move once settled, per N^2"),
     parameter("r_period_settled", S.r_period_settled, "1", "r_period once settled, per N^2"),
+    parameter("disturbance_gain", S.disturbance_gain, "1",
+              "gain (0..1) of the output disturbance estimate added to the predicted torque over the horizon "
+              "(offset-free MPC: the low-passed one-step prediction error); 0 = none"),
     input_port("M1_meas", 0.0, "N.m", "measured shoulder torque"),
     input_port("M1_ref", -3.0, "N.m", "shoulder torque reference (constant)"),
     output("F_cmd", "N", "support force command for the cobot, in [0, F_cap]"),
@@ -59,7 +62,8 @@ def settings_from(values, idx) -> MpcSettings:
                        y_max=v[i.M1_max], soft_points=v[i.soft_points], blocking=blocking_name(v[i.blocking]),
                        memory_smoothing=v[i.memory_smoothing], max_attempts=v[i.max_attempts],
                        warmup_gain=v[i.warmup_gain], settle_ratio=v[i.settle_ratio],
-                       r_move_settled=v[i.r_move_settled], r_period_settled=v[i.r_period_settled])
+                       r_move_settled=v[i.r_move_settled], r_period_settled=v[i.r_period_settled],
+                       disturbance_gain=v[i.disturbance_gain])
 
 
 def blocking_name(code: int) -> str:

@@ -34,6 +34,12 @@ commands, lets the plan follow last period's shape inside the blocks: the
 earlier form (U = M U_b, period term |M U_b - u_P|^2) could not, which left a
 floor 2-4x higher with a clean sensor. The horizon must not exceed one period.
 
+Offset-free option (disturbance_gain K > 0, as in DMC): the MPC adds an output
+disturbance d_k, constant over the horizon, to y_hat; d_k follows the surrogate's
+one-step prediction error, d_k = d_{k-1} + K (y_k - y_hat_{k|k-1} - d_{k-1})
+(DisturbanceEstimate). What the surrogate did not predict is then corrected within the
+period instead of one period later. It also feeds sensor noise back: off by default.
+
 The first jump (from u_k) involves dU_b[0] alone: it narrows that move's bounds
 instead of being a row. The QP is built once as a casadi Function around the qrqp
 solver (dense active set, code-generated as self-contained C for the PLC FMU),
@@ -193,6 +199,9 @@ class MpcSettings:
     r_move_settled: float = 1e-3     # 1/N^2, r_move once settled (a lower move-penalty floor)
     r_period_settled: float = 3e-2   # 1/N^2, r_period once settled (slower learning: less sensor noise
                                      # learnt into the commands)
+    disturbance_gain: float = 0.0    # 0..1, gain of the output disturbance estimate (DisturbanceEstimate);
+                                     # 0 = none. With a clean sensor 1 learns the first cycles ~2x faster;
+                                     # with the 0.05 N*m sensor of `mpc` it feeds the noise back
 
     def check(self, dt: float) -> None:
         n = round(self.horizon / dt)
@@ -208,6 +217,8 @@ class MpcSettings:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.y_min < self.y_max:
             raise ValueError(f"y_min {self.y_min} must be below y_max {self.y_max}")
+        if not 0 <= self.disturbance_gain <= 1:
+            raise ValueError(f"disturbance_gain must lie in 0..1, got {self.disturbance_gain}")
         if not 0 <= self.settle_ratio <= 1:
             raise ValueError(f"settle_ratio must lie in 0..1, got {self.settle_ratio}")
         if not 1 <= self.max_attempts <= len(SOLVE_ATTEMPTS):
@@ -334,6 +345,7 @@ class SurrogateMPC:
         z0 = ca.MX.sym("z0", nz)                         # warm start: the previous solution
         row_scale = ca.MX.sym("row_scale", 2)            # weights of the rate rows and the soft rows (SolveAttempt)
         lam_bounds = ca.MX.sym("lam_bounds", nm)         # initial multipliers of the moves' bounds: < 0 lower, > 0 upper active
+        d = ca.MX.sym("d")                              # output disturbance over the horizon (DisturbanceEstimate)
         q, rm, F_cap, du, y_lo, y_hi, ws, wl, rp = (w[i] for i in range(9))
         u_off = float(self.model.u_offset[0])
         # baseline plan c (physical N): c = S x + base_prev u_prev + c_off
@@ -355,8 +367,9 @@ class SurrogateMPC:
         p_0 = self.e_off - PhiB * u_off + self.Gamma @ c_off
         rows = sp.vstack([sp.csr_matrix(Gs_full.T) @ P, P[self.soft_rows]]).tocsr()
         K = ca.mtimes(_casadi_sparse(rows), x)
-        Gt_e0 = K[:nm] + ca.DM(Gs_full.T @ p_u) * u_prev + ca.DM(Gs_full.T @ p_0) - ca.DM(Gs_full.sum(0)) * r
-        ys = K[nm:] + ca.DM(p_u[self.soft_rows]) * u_prev + ca.DM(p_0[self.soft_rows])
+        # the disturbance d adds to every predicted torque: to the tracking error as r - d
+        Gt_e0 = K[:nm] + ca.DM(Gs_full.T @ p_u) * u_prev + ca.DM(Gs_full.T @ p_0) - ca.DM(Gs_full.sum(0)) * (r - d)
+        ys = K[nm:] + ca.DM(p_u[self.soft_rows]) * u_prev + ca.DM(p_0[self.soft_rows]) + d
         Mp = self.M if self.periodic else np.zeros_like(self.M)   # no period: no period term
         GtG, DtD, MtM = ca.DM(Gs_full.T @ Gs_full), ca.DM(f * f * (D.T @ D)), ca.DM(f * f * (Mp.T @ Mp))
         H = ca.blockcat([[2 * (q * GtG + rm * DtD + rp * MtM), ca.DM.zeros(nm, 1)], [ca.DM.zeros(1, nm), 2 * ws]])
@@ -419,13 +432,18 @@ class SurrogateMPC:
         saturated = on_upper - on_lower * (1 - on_upper)
         # the QP itself (unweighted rows, scaled variables v = z / scale), for checking a solve
         # against another QP solver (bench/bench_mpc_solver.py); not code-generated
-        self.qp_data = ca.Function("mpc_qp_data", [x, r, u_prev, w],
+        self.qp_data = ca.Function("mpc_qp_data", [x, r, u_prev, w, d],
                                    [H, g, A0, lba0, uba0, lbx, ubx],
-                                   ["x", "r", "u_prev", "w"], ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
-        self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0, row_scale, lam_bounds],
-                                    [z, c[0] + z[0], violation, saturated, ca.sign(sol["lam_x"][:nm])],
-                                    ["x", "r", "u_prev", "w", "z0", "row_scale", "lam_bounds"],
-                                    ["z", "u_next", "violation", "saturated", "active"])
+                                   ["x", "r", "u_prev", "w", "d"], ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
+        # the surrogate's prediction of the next sample's torque (without d), for the
+        # disturbance estimate: y_off + C (A x + B (u_prev - u_off))
+        CA = sp.csr_matrix(self.model.C) @ sp.csr_matrix(self.model.A)
+        CB = float(np.asarray(self.model.C @ self.model.B).ravel()[0])
+        y_next = (ca.mtimes(_casadi_sparse(CA), x) + CB * (u_prev - u_off)) + float(self.model.y_offset[0])
+        self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0, row_scale, lam_bounds, d],
+                                    [z, c[0] + z[0], violation, saturated, ca.sign(sol["lam_x"][:nm]), y_next],
+                                    ["x", "r", "u_prev", "w", "z0", "row_scale", "lam_bounds", "d"],
+                                    ["z", "u_next", "violation", "saturated", "active", "y_next"])
         s = self.s
         self.du_max = s.rate_limit * self.dt             # N per sample
         self.weights = np.array([s.q_track, s.r_move, s.F_cap, self.du_max, s.y_min, s.y_max, s.w_slack,
@@ -445,6 +463,7 @@ class SurrogateMPC:
         self._active = np.zeros(nm)     # the previous solution's active bounds (sign of their multipliers)
         self.status = MpcStatus.WARMING_UP
         self.solve_time = 0.0
+        self.y_next = math.nan          # the surrogate's prediction of the next sample's torque (last step)
 
     def _ramp_down(self, status: MpcStatus) -> float:
         self.status = status
@@ -453,7 +472,9 @@ class SurrogateMPC:
         return self.u_last
 
     def _forget_solution(self) -> None:
-        """A step without a solve: the next solve starts with no correction, no active set."""
+        """A step without a solve: the next solve starts with no correction, no active set
+        (and the next disturbance estimate from no prediction)."""
+        self.y_next = math.nan
         self.z[:] = 0.0
         self._first = 0
         self._active[:] = 0.0
@@ -479,12 +500,14 @@ class SurrogateMPC:
         self.u_last = min(max(u, self.u_last - du, 0.0), self.u_last + du, self.s.F_cap)
         return self.u_last
 
-    def step(self, x: np.ndarray | None, r: float) -> float:
-        """Command for the next sample from the window state x_k (None: history too short);
-        the command of the previous call is the one applied now."""
+    def step(self, x: np.ndarray | None, r: float, d: float = 0.0) -> float:
+        """Command for the next sample from the window state x_k (None: history too short)
+        and the output disturbance d over the horizon; the command of the previous call is
+        the one applied now. Sets y_next, the surrogate's prediction of the next sample's
+        torque (NaN after a step without a solution)."""
         if x is None:
             return self._ramp_down(MpcStatus.WARMING_UP)
-        if not (math.isfinite(r) and np.all(np.isfinite(x))):
+        if not (math.isfinite(r) and math.isfinite(d) and np.all(np.isfinite(x))):
             return self._ramp_down(MpcStatus.INPUT_NOT_FINITE)
         t0 = time.perf_counter()
         # casadi prints the whole QP to sys.stderr when a solve fails; a failed attempt is
@@ -493,9 +516,9 @@ class SurrogateMPC:
             for i in attempt_order(self._first)[:self.s.max_attempts]:
                 a = SOLVE_ATTEMPTS[i]
                 try:
-                    z, u_next, violation, saturated, active = self.function(
+                    z, u_next, violation, saturated, active, y_next = self.function(
                         x, r, self.u_last, self.weights, self.z if a.warm else self._cold,
-                        (a.rate_row_weight, a.soft_row_weight), self._active if a.warm else self._cold_lam[i])
+                        (a.rate_row_weight, a.soft_row_weight), self._active if a.warm else self._cold_lam[i], d)
                 except RuntimeError:
                     continue
                 if float(violation) <= FEASIBILITY_TOL:
@@ -510,6 +533,7 @@ class SurrogateMPC:
         if not (np.all(np.isfinite(z)) and math.isfinite(u_next)):
             return self._ramp_down(MpcStatus.SOLVER_FAILED)
         self.z = z
+        self.y_next = float(y_next)
         self.status = MpcStatus.OK
         return self._apply(u_next)
 
@@ -622,6 +646,31 @@ class LearningSchedule:
         return self.settled
 
 
+class DisturbanceEstimate:
+    """The output disturbance d the MPC adds to its predictions over the horizon
+    (offset-free MPC; with gain 1 it is DMC's): the low-passed one-step prediction error
+    of the surrogate, d_k = d_{k-1} + K (y_k - y_hat_{k|k-1} - d_{k-1}), y_hat_{k|k-1}
+    predicted at the previous sample. The periodic window model takes a deviation from
+    last period's torque to fade within its recent window; the learning error after a
+    task change persists, so the MPC waits for the next period to correct it. With the
+    estimate it corrects within the period: `mpc` with a clean sensor, first cycle from
+    12 s 0.020 -> 0.009 N*m (docs/models/mpc.md). Without a prediction (warm-up, a step
+    without a solution) d is held. The C controller does the same sums in the same order."""
+
+    def __init__(self, gain: float):
+        self.gain = gain
+        self.reset()
+
+    def reset(self) -> None:
+        self.d = 0.0
+
+    def update(self, y: float, y_predicted: float) -> float:
+        """d after the measurement y, predicted y_predicted (NaN: none) at the previous sample."""
+        if self.gain != 0.0 and math.isfinite(y_predicted):
+            self.d = self.d + self.gain * ((y - y_predicted) - self.d)
+        return self.d
+
+
 class SampledMPC:
     """The controller as it runs on the stand: called at any fast rate, it averages the
     measured torque over each sample period, decides a command at each sample instant
@@ -633,6 +682,7 @@ class SampledMPC:
         self.mpc = SurrogateMPC(model, settings)
         self.history = WindowHistory(model, settings.memory_smoothing)
         self.schedule = LearningSchedule(model.window.period, settings.settle_ratio)
+        self.disturbance = DisturbanceEstimate(settings.disturbance_gain)
         self.clock = SampleClock(model.dt, t0)
         self._sum, self._count, self._bad = 0.0, 0, False
         self._last_finite = 0.0
@@ -663,12 +713,14 @@ class SampledMPC:
         x = None if bad else self.history.state()
         if bad:
             self.schedule.reset()   # the weights follow at the next solve
+            self.disturbance.reset()
             u = self.mpc._ramp_down(MpcStatus.INPUT_NOT_FINITE)
         elif x is None:
             u = self.mpc.warm_up(mean, r)
         else:
             self.mpc.set_settled(self.schedule.update(mean - r))
-            u = self.mpc.step(x, r)
+            d = self.disturbance.update(mean, self.mpc.y_next)
+            u = self.mpc.step(x, r, d)
         self.history.push_command(u)
         self.command = u
         return u

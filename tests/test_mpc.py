@@ -114,6 +114,38 @@ def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, mod
     assert np.max(np.abs(ys[19 * P:] + 5.0)) < 1e-6
 
 
+def test_disturbance_estimate_corrects_an_output_step_within_the_period():
+    """Plant = the default surrogate, reference -5 N*m, and at 15 s a step of 0.5 N*m on
+    the torque (a new load). Without the estimate the periodic window model takes the
+    deviation to fade and corrects it one period later: rms error over the period after
+    the step measured 0.274 N*m; with disturbance_gain 1 (DMC) 0.124 N*m (0.45x; 0.5:
+    0.125). Asserted: below 0.6x. Both return to the reference (measured max |error|
+    over the last second 1e-4 and 2e-5 N*m; asserted < 1e-3), every step solved. The
+    estimate is the low-passed one-step error: d += K ((y - y_hat) - d)."""
+    model = load_model(MODEL)
+    A, B, C = model._A, model.B[:, 0], model.C[0]
+    P, step_at, n, r = model.window.period, 1500, 3000, -5.0
+    rms = {}
+    for gain in (0.0, 1.0):
+        ctrl = SampledMPC(model, MpcSettings(disturbance_gain=gain, settle_ratio=0.0))
+        x, u, errors = np.zeros(model.nx), 0.0, []
+        for k in range(n):
+            y = float(C @ x) + model.y_offset[0] + (0.5 if k >= step_at else 0.0)
+            errors.append(y - r)
+            u_next = ctrl.step(k * model.dt, y, r)
+            assert k <= model.window.first or ctrl.status == MpcStatus.OK
+            x = A @ x + B * (u - model.u_offset[0])
+            u = u_next
+        e = np.array(errors)
+        rms[gain] = float(np.sqrt(np.mean(e[step_at:step_at + P] ** 2)))
+        assert np.max(np.abs(e[-100:])) < 1e-3, gain
+    assert rms[1.0] < 0.6 * rms[0.0], rms
+    est = SampledMPC(model, MpcSettings(disturbance_gain=0.5)).disturbance
+    assert est.update(1.0, 0.5) == 0.25 and est.update(1.0, float("nan")) == 0.25   # no prediction: held
+    with pytest.raises(ValueError, match="disturbance_gain"):
+        MpcSettings(disturbance_gain=1.5).check(0.01)
+
+
 def test_learning_schedule_settles_when_the_error_stops_falling_and_restarts_on_a_change():
     """Periods of 10 samples: an error falling 2x per period keeps the fast weights; one
     falling less than settle_ratio (0.8) settles; once settled, a period with more than
@@ -333,8 +365,8 @@ def test_python_and_c_controllers_give_the_same_commands(project_fmus, tmp_path)
     assert s_py["metrics"]["M1_std_Nm"] < 0.1 * 6.0
 
 
-@pytest.mark.parametrize("max_attempts", [8, 2])
-def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus, max_attempts):
+@pytest.mark.parametrize("max_attempts, disturbance_gain", [(8, 0.0), (2, 0.0), (8, 1.0)])
+def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus, max_attempts, disturbance_gain):
     """Fed the identification run's measured torque (open loop) with M1_ref = -3 N*m,
     r_move = 1e-5 and warmup_gain 50 (at the default 100 no step fails altogether in
     these 15 s), the support saturates and the warm solve often fails: measured in
@@ -342,14 +374,17 @@ def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus, ma
     (2-8) and 2 fail altogether.
     Both controller FMUs give the same commands (1e-6 N) and statuses over these 15 s:
     ControllerC tries the same attempts in the same order, with the same checks, and
-    stops after as many (max_attempts 2: 45 of the 849 steps fail altogether)."""
+    stops after as many (max_attempts 2: 45 of the 849 steps fail altogether), and
+    estimates the output disturbance alike (disturbance_gain 1: the estimate is held
+    across the failed steps)."""
     from fmpy.util import read_csv
     from harness import FmuHarness
     m1 = read_csv(ROOT / "build" / "models" / "sysid" / "results.csv")["Task.M1_meas"][:15000]
     runs = {}
     for fmu in ("Controller", "ControllerC"):
         dut = FmuHarness(project_fmus / f"{fmu}.fmu", ["M1_meas"], ["F_cmd", "status"],
-                         {"M1_ref": -3.0, "r_move": 1e-5, "warmup_gain": 50.0, "max_attempts": max_attempts},
+                         {"M1_ref": -3.0, "r_move": 1e-5, "warmup_gain": 50.0, "max_attempts": max_attempts,
+                          "disturbance_gain": disturbance_gain},
                          stop=20.0)
         outs = [dut.step(1e-3, M1_meas=float(y)) for y in m1]
         dut.close()
@@ -361,24 +396,30 @@ def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus, ma
 
 
 def test_clean_sensor_mpc_learns_below_the_blocked_plan_floor(project_fmus, tmp_path):
-    """`mpc` without sensor noise (ControllerC, tuned for a clean sensor: r_move 1e-5,
-    r_period 3e-4, no settling: there is no noise to average): deciding corrections to last period's commands, the MPC learns the
-    periodic support from cycle to cycle; the sixth cycle from 12 s (42-48 s) measured
-    0.0025 N*m (rank-66 surrogate: 0.0032). The earlier form (a plan of blocked absolute
-    commands) stopped at 0.0072 N*m. Asserted: below 0.0045 N*m, and no solver failure."""
+    """`mpc` without sensor noise (ControllerC, tuned for a clean sensor: r_move 1e-6,
+    r_period 1e-4, no settling: there is no noise to average; disturbance_gain 1):
+    deciding corrections to last period's commands, the MPC learns the periodic support
+    from cycle to cycle; the sixth cycle from 12 s (42-48 s) measured 0.0020 N*m. The
+    earlier form (a plan of blocked absolute commands) stopped at 0.0072 N*m. Asserted:
+    below 0.003 N*m. The disturbance estimate corrects within the period what was learnt
+    wrong: first cycle (12-18 s) measured 0.0089 N*m, without it 0.0199; asserted
+    < 0.013 N*m. No solver failure."""
     from cosim.runner import run_scenario
     text = (mpc_with_controller_c(project_fmus)
             .replace("stop = 60.0", "stop = 48.0")
             .replace('"Task.M1_noise_std" = 0.05', '"Task.M1_noise_std" = 0.0')
-            + '"Controller.r_move" = 1e-5\n"Controller.r_period" = 3e-4\n"Controller.settle_ratio" = 0\n')
+            + '"Controller.r_move" = 1e-6\n"Controller.r_period" = 1e-4\n"Controller.settle_ratio" = 0\n'
+              '"Controller.disturbance_gain" = 1.0\n')
     summary, res = run_scenario(write_toml(tmp_path / "clean.toml", text), None)
     assert summary["complete"]
-    cycle = (res["time"] >= 42.0) & (res["time"] < 48.0)
-    assert float(np.std(res["Task.M1"][cycle])) < 0.0045
+    t = res["time"]
+    first, sixth = ((t >= t0 - 1e-9) & (t < t0 + 6.0 - 1e-9) for t0 in (12.0, 42.0))
+    assert float(np.std(res["Task.M1"][first])) < 0.013
+    assert float(np.std(res["Task.M1"][sixth])) < 0.003
     # with so little regularisation the warm solve fails on degenerate QPs (the ramp from
     # zero after the warm-up at 6.5 s): the fallbacks of SOLVE_ATTEMPTS solve every one
     # (before them, ~15 steps failed and their ramps to zero were learnt into the next period)
-    failed = res["time"][res["Controller.status"] == 2]
+    failed = t[res["Controller.status"] == 2]
     assert failed.size == 0, failed[:10]
 
 
@@ -474,8 +515,9 @@ def test_integer_settings_out_of_range_are_refused(project_fmus, name, value):
 
 
 @pytest.mark.parametrize("name, value", [("settle_ratio", 1.5), ("settle_ratio", -0.1),
-                                         ("r_move_settled", -1e-3), ("r_period_settled", -1e-3)])
-def test_learning_schedule_settings_out_of_range_are_refused(project_fmus, name, value):
-    """A settle ratio outside 0..1 or a negative settled weight is refused at initialisation
-    by both controllers (the Python one names the parameter)."""
+                                         ("r_move_settled", -1e-3), ("r_period_settled", -1e-3),
+                                         ("disturbance_gain", 1.5), ("disturbance_gain", -0.1)])
+def test_learning_settings_out_of_range_are_refused(project_fmus, name, value):
+    """A settle ratio or disturbance gain outside 0..1, or a negative settled weight, is
+    refused at initialisation by both controllers (the Python one names the parameter)."""
     assert_both_controllers_refuse(project_fmus, name, value)

@@ -74,6 +74,9 @@ typedef struct {
     double active_out[N_MOVES];  /* the new solution's */
     double lam_start[N_MOVES];   /* the initial active set of the attempt being tried */
     double u_last, weights[9];   /* the QP's parameter vector w, as models/mpc.py */
+    /* output disturbance estimate (models/mpc.py DisturbanceEstimate) */
+    double dist;                 /* d over the horizon */
+    double y_pred, y_next;       /* the surrogate's prediction of this sample's torque (NAN: none), and of the next */
     /* learning schedule (models/mpc.py LearningSchedule) */
     int settled, sched_n;
     double sched_sum, sched_last_rms, sched_settled_rms;
@@ -188,6 +191,7 @@ static void reset_state(Instance *c, double t0) {
     c->first = 0;
     c->status = STATUS_WARMING_UP;
     schedule_reset(c);
+    c->dist = 0.0; c->y_pred = NAN;
     c->real[VR_F_cmd] = 0.0; c->real[VR_solve_time] = 0.0; c->integer[VR_status] = STATUS_WARMING_UP;
     c->integer[VR_settled] = 0;
 }
@@ -232,9 +236,10 @@ static int check_configuration(Instance *c) {
     if (!(c->real[VR_F_cap] > 0) || !(c->real[VR_rate_limit] > 0) || !(c->real[VR_q_track] > 0) ||
         !(c->real[VR_r_move] >= 0) || !(c->real[VR_r_period] >= 0) || !(c->real[VR_M1_min] < c->real[VR_M1_max]) ||
         !(c->real[VR_warmup_gain] >= 0) || !(c->real[VR_r_move_settled] >= 0) ||
-        !(c->real[VR_r_period_settled] >= 0) || !(c->real[VR_settle_ratio] >= 0 && c->real[VR_settle_ratio] <= 1)) {
+        !(c->real[VR_r_period_settled] >= 0) || !(c->real[VR_settle_ratio] >= 0 && c->real[VR_settle_ratio] <= 1) ||
+        !(c->real[VR_disturbance_gain] >= 0 && c->real[VR_disturbance_gain] <= 1)) {
         logf_(c, fmi2Error, "ControllerC: F_cap, rate_limit, q_track must be > 0, r_move, r_period, r_move_settled, "
-              "r_period_settled and warmup_gain >= 0, settle_ratio in 0..1, M1_min < M1_max");
+              "r_period_settled and warmup_gain >= 0, settle_ratio and disturbance_gain in 0..1, M1_min < M1_max");
         return 0;
     }
     return 1;
@@ -401,9 +406,11 @@ static void window_state(Instance *c) {
     for (j = 1; j <= PERIOD; j++) c->x[i++] = at_lag(u, j) - U_OFFSET;
 }
 
-/* a step without a solve: the next solve starts with no correction, no active set */
+/* a step without a solve: the next solve starts with no correction, no active set, and the
+   next disturbance estimate from no prediction */
 static void forget_solution(Instance *c) {
     int i;
+    c->y_pred = NAN;
     for (i = 0; i < NZ; i++) c->z[i] = 0.0;
     for (i = 0; i < N_MOVES; i++) c->active[i] = 0.0;
     c->first = 0;
@@ -438,11 +445,14 @@ static double mpc_decide(Instance *c, double r) {
         return warm_up(c, c->y.raw[c->y.head], r);
     schedule_update(c, c->y.raw[c->y.head] - r);
     set_learning_weights(c);
+    /* as models/mpc.py DisturbanceEstimate.update: the same operations in the same order */
+    if (c->real[VR_disturbance_gain] != 0.0 && isfinite(c->y_pred))
+        c->dist = c->dist + c->real[VR_disturbance_gain] * ((c->y.raw[c->y.head] - c->y_pred) - c->dist);
     window_state(c);
     c->arg[0] = c->x; c->arg[1] = &r; c->arg[2] = &c->u_last; c->arg[3] = c->weights;
     c->res[0] = c->z_out; c->res[1] = &c->u_next; c->res[2] = &c->violation; c->res[3] = &c->saturated;
-    c->res[4] = c->active_out;
-    c->arg[6] = c->lam_start;
+    c->res[4] = c->active_out; c->res[5] = &c->y_next;
+    c->arg[6] = c->lam_start; c->arg[7] = &c->dist;
     t0 = wall_seconds();
     /* the solves of models/mpc.py SOLVE_ATTEMPTS until one succeeds, in attempt_order(first),
        at most max_attempts of them */
@@ -459,6 +469,7 @@ static double mpc_decide(Instance *c, double r) {
     if (flag || !finite) return ramp_down(c, STATUS_SOLVER_FAILED);
     memcpy(c->z, c->z_out, sizeof c->z);
     memcpy(c->active, c->active_out, sizeof c->active);
+    c->y_pred = c->y_next;
     c->first = c->saturated < -0.5 ? FIRST_ATTEMPT_SATURATED_LOW : c->saturated > 0.5 ? FIRST_ATTEMPT_SATURATED_HIGH : 0;
     c->status = STATUS_OK;
     return apply_command(c, c->u_next);
@@ -483,6 +494,7 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean no
     push(c, &c->y, mean);
     if (bad) {
         schedule_reset(c);   /* the weights follow at the next solve (mpc_decide) */
+        c->dist = 0.0;
         u = ramp_down(c, STATUS_INPUT_NOT_FINITE);
     } else {
         u = mpc_decide(c, r);
