@@ -200,7 +200,7 @@ class MpcSettings:
     r_period_settled: float = 3e-2   # 1/N^2, r_period once settled (slower learning: less sensor noise
                                      # learnt into the commands)
     disturbance_gain: float = 0.0    # 0..1, gain of the output disturbance estimate (DisturbanceEstimate);
-                                     # 0 = none. With a clean sensor 1 learns the first cycles ~2x faster;
+                                     # 0 = none. With a clean sensor 1 halves the first cycle's error;
                                      # with the 0.05 N*m sensor of `mpc` it feeds the noise back
 
     def check(self, dt: float) -> None:
@@ -653,9 +653,10 @@ class DisturbanceEstimate:
     predicted at the previous sample. The periodic window model takes a deviation from
     last period's torque to fade within its recent window; the learning error after a
     task change persists, so the MPC waits for the next period to correct it. With the
-    estimate it corrects within the period: `mpc` with a clean sensor, first cycle from
-    12 s 0.020 -> 0.009 N*m (docs/models/mpc.md). Without a prediction (warm-up, a step
-    without a solution) d is held. The C controller does the same sums in the same order."""
+    estimate it corrects within the period: `mpc` with a clean sensor (r_move 1e-6,
+    r_period 1e-4), first cycle from 12 s 0.0199 -> 0.0089 N*m (docs/models/mpc.md).
+    Without a prediction (warm-up, a step without a solution) d is held. The C
+    controller does the same sums in the same order."""
 
     def __init__(self, gain: float):
         self.gain = gain
