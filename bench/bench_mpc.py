@@ -4,13 +4,17 @@
 1. Standard deviation of the shoulder torque M1 over whole task cycles from 12 s
    to 60 s for: unsupported (cobot off), profile playback (`free`), the MPC
    (`mpc`), and an oracle: the best support under the same force limits with
-   perfect knowledge of the true plant, found by iterative learning control on
-   the full co-simulation (start: F = clip((M1_unsupported - r)/a, 0, F_cap),
-   led by the cobot's delay + lag; then F += (M1 - r)/a per iteration, played
-   back through the cobot in follow mode, until an iteration improves the M1
-   std by less than 2 % (at most 40 iterations: it converges in about 25);
-   and the same ILC started from the last cycle of the clean-sensor MPC's
-   force, repeated: the oracle is the better of the two.
+   perfect knowledge of the true plant. Two candidates, the oracle is the better:
+   - iterative learning control on the full co-simulation (start: F =
+     clip((M1_unsupported - r)/a, 0, F_cap), led by the cobot's delay + lag;
+     then F += (M1 - r)/a per iteration, played back through the cobot in
+     follow mode, until an iteration improves the M1 std by less than 2 %, at
+     most 40 iterations): the best open-loop force profile it finds;
+   - the MPC tuned for a clean sensor once it has learnt the plant along the
+     task: cycles 132-180 s of a 180 s run without sensor noise, i.e. the
+     window's cycles 20 task cycles later (the task repeats every cycle).
+     Its feedback gets below what an open-loop profile does (a replay of its
+     last cycle's force started the ILC at 0.035 N*m, which converged to 0.0023).
    The MPC also runs without sensor noise (the oracle uses no sensor), and the
    std per task cycle shows how the repetitive MPC converges from its start. Over
    the last four cycles (36-60 s) the residual is split into what repeats every
@@ -64,6 +68,10 @@ RESIDUAL_BANDS = [f"{lo:g}-{hi:g} Hz" for lo, hi in RESIDUAL_BANDS_HZ]   # the k
 STEADY_CYCLES = 4       # the window's last task cycles (36-60 s): what is left once the MPC has learnt
 NOISE_STD = 0.05        # N*m, the sensor of `mpc`
 NOISE = f'"Task.M1_noise_std" = {NOISE_STD}\n"Task.seed" = 21\n'
+# the clean-sensor tuning: almost no move penalty, a light period term, no settling (no
+# noise to average), the disturbance estimate (docs/models/mpc.md)
+CLEAN_TUNED = ('"Task.M1_noise_std" = 0.0\n"Controller.r_move" = 1e-6\n"Controller.r_period" = 1e-4\n'
+               '"Controller.settle_ratio" = 0\n"Controller.disturbance_gain" = 1.0\n')
 
 
 RECORD = ["Task.M1", "Task.M1_meas", "Task.phase", "Cobot.F_sup", "Cobot.F_demand", "Arm.x_hand", "Arm.z_hand",
@@ -125,6 +133,15 @@ def learning_bound(unsupported, mpc, floor_above: float, band_hz=(0.0, 20.0), pe
     return out
 
 
+def segment(result, start: float, stop: float) -> np.ndarray:
+    """The run's samples from start to stop, its time shifted by -start: the task repeats
+    every cycle, so a segment from a whole number of cycles on is a run of its own."""
+    t = result["time"]
+    part = result[(t >= start - 1e-9) & (t <= stop + 1e-9)].copy()
+    part["time"] -= start
+    return part
+
+
 def status_counts(result) -> dict[str, int]:
     return {str(int(s)): int(n) for s, n in zip(*np.unique(result["Controller.status"], return_counts=True))}
 
@@ -145,12 +162,12 @@ def mpc_scenario(out, name, fmu="ControllerC", parameters="", stop: float = T_ST
     return scenario(out, name, comp.format(fmu=FMUS / f"{fmu}.fmu"), con, par + parameters, stop)
 
 
-def oracle(out: Path, unsupported, F0=None, tag: str = "oracle", max_iterations: int = 40, rel_tol: float = 0.02):
-    """ILC on the full co-simulation from the force F0 (default: the feed-forward from the
-    unsupported torque); the best iteration and the M1 std of every iteration."""
+def oracle(out: Path, unsupported, tag: str = "oracle", max_iterations: int = 40, rel_tol: float = 0.02):
+    """ILC on the full co-simulation from the feed-forward of the unsupported torque; the best
+    iteration and the M1 std of every iteration."""
     t = unsupported["time"]
     lead = lambda m: np.interp(t + LEAD, t, m)
-    F = np.clip((lead(unsupported["Task.M1"]) - REF) / A_CONTACT, 0.0, F_CAP) if F0 is None else F0
+    F = np.clip((lead(unsupported["Task.M1"]) - REF) / A_CONTACT, 0.0, F_CAP)
     history = []
     for i in range(max_iterations):
         csv = out / f"{tag}_force_{i}.csv"
@@ -166,13 +183,6 @@ def oracle(out: Path, unsupported, F0=None, tag: str = "oracle", max_iterations:
             break
         F = np.clip(F + (lead(res["Task.M1"]) - REF) / A_CONTACT, 0.0, F_CAP)
     return best, history
-
-
-def last_cycle_repeated(result, period: float = TASK_PERIOD) -> np.ndarray:
-    """The commanded force of the run's last task cycle, repeated at the same phase over the run."""
-    t, F = result["time"], result["Controller.F_cmd"]
-    last = t >= t[-1] - period + 1e-9
-    return np.interp(np.mod(t, period), np.mod(t[last], period), F[last], period=period)
 
 
 def python_solve_times(n: int = 1500) -> np.ndarray:
@@ -329,23 +339,25 @@ def main(argv=None) -> int:
     # the oracle sees no sensor: the MPC without sensor noise separates noise from model error
     _, mpc_clean = run(mpc_scenario(out, "mpc_no_noise", fmu="Controller", parameters='"Task.M1_noise_std" = 0.0\n'))
     runs["MPC, no sensor noise"] = (mpc_clean, m1_std(mpc_clean))
-    # what a clean sensor allows: almost no move penalty, a light period term (faster learning)
-    _, mpc_sharp = run(mpc_scenario(out, "mpc_no_noise_sharp", fmu="Controller",
-                                    parameters='"Task.M1_noise_std" = 0.0\n"Controller.r_move" = 1e-5\n'
-                                               '"Controller.r_period" = 3e-4\n"Controller.settle_ratio" = 0\n'))
+    # what a clean sensor allows: almost no move penalty, a light period term (faster learning),
+    # the disturbance estimate; run for 180 s: its first 60 s are the run, its last 48 s the
+    # learnt candidate of the oracle
+    _, sharp_long = run(mpc_scenario(out, "mpc_no_noise_sharp", parameters=CLEAN_TUNED, stop=LONG_STOP))
+    mpc_sharp = segment(sharp_long, 0.0, T_STOP)
     runs["MPC, no sensor noise, tuned for it"] = (mpc_sharp, m1_std(mpc_sharp))
-    # the oracle: ILC from the feed-forward, and from the clean-sensor MPC's last cycle (the
-    # MPC's own answer, so that the oracle is at least as good); the better of the two
-    orc_ff, history = oracle(out, unsup)
-    orc_seed, history_seed = oracle(out, unsup, F0=last_cycle_repeated(mpc_sharp), tag="oracle_seeded")
-    orc = orc_ff if min(history) <= min(history_seed) else orc_seed
+    # the oracle: the better of the ILC's open-loop profile and the learnt clean-sensor MPC
+    orc_ilc, history = oracle(out, unsup)
+    learnt = segment(sharp_long, LONG_STOP - T_STOP, LONG_STOP)
+    candidates = {"ILC on the full co-simulation": m1_std(orc_ilc),
+                  f"clean-sensor MPC, cycles {LONG_STOP - T_STOP + T_FROM:.0f}-{LONG_STOP:.0f} s": m1_std(learnt)}
+    orc = orc_ilc if candidates["ILC on the full co-simulation"] <= m1_std(learnt) else learnt
     runs["oracle"] = (orc, m1_std(orc))
     for name, (res, std) in runs.items():
         figures[name] = {"M1_std_Nm": std, "F_sup_max_N": float(res["Cobot.F_sup"].max()),
                          "F_sup_min_N": float(res["Cobot.F_sup"].min())}
     figures["oracle"]["ilc_iterations_M1_std_Nm"] = history
-    figures["oracle"]["ilc_from_mpc_iterations_M1_std_Nm"] = history_seed
-    figures["oracle"]["from"] = "feed-forward" if orc is orc_ff else "clean-sensor MPC's last cycle"
+    figures["oracle"]["candidates_M1_std_Nm"] = candidates
+    figures["oracle"]["from"] = min(candidates, key=candidates.get)
     for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it", "oracle"):
         figures[name]["M1_std_per_cycle_Nm"] = m1_std_per_cycle(runs[name][0])
         figures[name]["steady_state"] = steady_state(runs[name][0])
@@ -395,10 +407,10 @@ def main(argv=None) -> int:
     times = timing(mpc)
     summary = {"window_s": [T_FROM, T_STOP], "reference_Nm": REF, "figures": figures, "robustness": robust,
                "long_run": long, "timing": times,
-               "oracle": "iterative learning control on the full co-simulation (until an iteration improves by "
-                         "< 2 %), force played back through the cobot (follow mode), from the feed-forward "
-                         f"({len(history)} iterations) and from the clean-sensor MPC's last cycle "
-                         f"({len(history_seed)}): the better",
+               "oracle": "the better of: iterative learning control on the full co-simulation (until an "
+                         "iteration improves by < 2 %), force played back through the cobot (follow mode), from "
+                         f"the feed-forward ({len(history)} iterations); and the clean-sensor MPC after "
+                         f"{LONG_STOP - T_STOP:.0f} s of learning (the same task cycles, later)",
                "machine": platform.node()}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     lines = ["| run | M1 std (N·m) | reduction vs unsupported |", "|---|---|---|"]
@@ -440,9 +452,9 @@ def main(argv=None) -> int:
     lines += ["", f"long run (ControllerC, {LONG_STOP:.0f} s), M1 std per task cycle from {T_FROM:.0f} s (N·m): "
               + ", ".join(f"{x:.4f}" for x in long["M1_std_per_cycle_Nm"]) + f"; status counts {long['status_counts']}"]
     lines += ["", timing_line(times),
-              f"MPC / oracle residual: {m / o:.2f}; oracle from {figures['oracle']['from']}; ILC iterations from the "
-              "feed-forward: " + ", ".join(f"{h:.4f}" for h in history)
-              + "; from the MPC: " + ", ".join(f"{h:.4f}" for h in history_seed)]
+              f"MPC / oracle residual: {m / o:.2f}; oracle: {figures['oracle']['from']} (candidates: "
+              + ", ".join(f"{k} {v:.4f}" for k, v in candidates.items()) + "); ILC iterations: "
+              + ", ".join(f"{h:.4f}" for h in history)]
     (out / "report.md").write_text("# HAVOK-MPC report\n\n" + "\n".join(lines) + "\n")
     print("\n".join(lines))
     exit_process(0)

@@ -39,7 +39,7 @@ from models.tables import read_columns  # noqa: E402
 MODEL = ROOT / "build" / "models" / "mpc_model.npz"
 DATA = ROOT / "build" / "models" / "sysid" / "results.csv"
 REF = -4.859   # the `mpc` scenario's reference
-CLEAN = dict(r_move=1e-5, r_period=3e-4, settle_ratio=0.0)   # the clean-sensor tuning of bench_mpc.py
+CLEAN = dict(r_move=1e-6, r_period=1e-4, settle_ratio=0.0, disturbance_gain=1.0)   # the clean-sensor tuning of bench_mpc.py
 CASES = [("default tuning", {}, REF),
          ("clean-sensor tuning", CLEAN, REF),
          ("clean-sensor tuning, M1_ref -3", CLEAN, -3.0),
