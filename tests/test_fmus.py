@@ -112,6 +112,12 @@ for name in sys.argv[2:]:
     simulate_fmu(f"{sys.argv[1]}/{name}.fmu", stop_time=0.2, step_size=0.001)
     print(name, "ok", flush=True)
 assert not {"models", "fmus"} & set(sys.modules), "an FMU imported the repository's packages"
+# skip the interpreter's finalisation: with pythonfmu FMUs loaded in fmpy it can crash the
+# process ("corrupted double-linked list", once in about 65 runs here; cppfmu issue #3,
+# PythonFMU PR #213), after everything this test is about has run
+sys.stdout.flush()
+import os
+os._exit(0)
 '''
 
 
