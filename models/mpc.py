@@ -437,9 +437,13 @@ class SurrogateMPC:
                                    ["x", "r", "u_prev", "w", "d"], ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
         # the surrogate's prediction of the next sample's torque (without d), for the
         # disturbance estimate: y_off + C (A x + B (u_prev - u_off))
-        CA = sp.csr_matrix(self.model.C) @ sp.csr_matrix(self.model.A)
+        CA = sp.csr_matrix(sp.csr_matrix(self.model.C) @ sp.csr_matrix(self.model.A))
+        CA.eliminate_zeros()
         CB = float(np.asarray(self.model.C @ self.model.B).ravel()[0])
-        y_next = (ca.mtimes(_casadi_sparse(CA), x) + CB * (u_prev - u_off)) + float(self.model.y_offset[0])
+        # a dot product over CA's nonzeros (~100 of 1300): a sparse 1 x nx matrix would loop
+        # over all nx columns in the generated C (~1 us of ControllerC's doStep)
+        y_next = (ca.dot(ca.DM(CA.data), x[CA.indices.tolist()]) + CB * (u_prev - u_off)) \
+            + float(self.model.y_offset[0])
         self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0, row_scale, lam_bounds, d],
                                     [z, c[0] + z[0], violation, saturated, ca.sign(sol["lam_x"][:nm]), y_next],
                                     ["x", "r", "u_prev", "w", "z0", "row_scale", "lam_bounds", "d"],
