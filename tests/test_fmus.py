@@ -113,7 +113,7 @@ for name in sys.argv[2:]:
     print(name, "ok", flush=True)
 assert not {"models", "fmus"} & set(sys.modules), "an FMU imported the repository's packages"
 # skip the interpreter's finalisation: with pythonfmu FMUs loaded in fmpy it can crash the
-# process ("corrupted double-linked list", once in about 65 runs here; cppfmu issue #3,
+# process ("corrupted double-linked list", once in about 75 runs here; cppfmu issue #3,
 # PythonFMU PR #213), after everything this test is about has run
 sys.stdout.flush()
 import os
