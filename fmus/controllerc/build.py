@@ -21,7 +21,9 @@ from xml.etree.ElementTree import SubElement, tostring
 import casadi as ca
 
 HERE = Path(__file__).parent
-CFLAGS = ["-std=c99", "-O3", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fPIC"]
+# -O2, not -O3: the QP solve's median was 7-10 % faster at -O2 (20.3 against 22.5 us,
+# bench_mpc.py's replay); neither reorders floating-point sums, so the commands are the same
+CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fPIC"]
 
 
 def _c_array(name: str, ctype: str, values) -> str:
