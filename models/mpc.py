@@ -101,7 +101,7 @@ class SolveAttempt(NamedTuple):
 # stays as the last attempt. bench/bench_mpc_solver.py (30 s of the identification
 # torque replayed open loop): with the default tuning 2.3 % of the steps need a fallback
 # and none fails; with r_move 1e-5, 10.0 % and 0.3 % (qpOASES solves those); every
-# solution equals qpOASES's within 4e-12 N. After a step whose whole plan lay on the
+# solution equals qpOASES's within 6e-12 N. After a step whose whole plan lay on the
 # lower (upper) bounds the next one starts with that active set (FIRST_ATTEMPT).
 # The C controller tries the same list in the same order (mpc_config.h).
 WARM = SolveAttempt(True, 1.0, 1 / 30, "")
