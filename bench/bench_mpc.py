@@ -162,7 +162,7 @@ def mpc_scenario(out, name, fmu="ControllerC", parameters="", stop: float = T_ST
     return scenario(out, name, comp.format(fmu=FMUS / f"{fmu}.fmu"), con, par + parameters, stop)
 
 
-def oracle(out: Path, unsupported, tag: str = "oracle", max_iterations: int = 40, rel_tol: float = 0.02):
+def oracle(out: Path, unsupported, max_iterations: int = 40, rel_tol: float = 0.02):
     """ILC on the full co-simulation from the feed-forward of the unsupported torque; the best
     iteration and the M1 std of every iteration."""
     t = unsupported["time"]
@@ -170,9 +170,9 @@ def oracle(out: Path, unsupported, tag: str = "oracle", max_iterations: int = 40
     F = np.clip((lead(unsupported["Task.M1"]) - REF) / A_CONTACT, 0.0, F_CAP)
     history = []
     for i in range(max_iterations):
-        csv = out / f"{tag}_force_{i}.csv"
+        csv = out / f"oracle_force_{i}.csv"
         np.savetxt(csv, np.column_stack([t, F]), delimiter=",", header="time,F", comments="", fmt="%.10g")
-        path = scenario(out, f"{tag}_{i}", f'Playback = {{ fmu = "{FMUS / "Playback.fmu"}", step = 0.001 }}',
+        path = scenario(out, f"oracle_{i}", f'Playback = {{ fmu = "{FMUS / "Playback.fmu"}", step = 0.001 }}',
                         '"Cobot.F_cmd" = "Playback.y"',
                         f'"Cobot.mode" = 1\n"Playback.file" = "{csv}"\n"Playback.column" = "F"\n')
         _, res = run(path)
@@ -348,9 +348,10 @@ def main(argv=None) -> int:
     # the oracle: the better of the ILC's open-loop profile and the learnt clean-sensor MPC
     orc_ilc, history = oracle(out, unsup)
     learnt = segment(sharp_long, LONG_STOP - T_STOP, LONG_STOP)
-    candidates = {"ILC on the full co-simulation": m1_std(orc_ilc),
-                  f"clean-sensor MPC, cycles {LONG_STOP - T_STOP + T_FROM:.0f}-{LONG_STOP:.0f} s": m1_std(learnt)}
-    orc = orc_ilc if candidates["ILC on the full co-simulation"] <= m1_std(learnt) else learnt
+    oracles = {"ILC on the full co-simulation": orc_ilc,
+               f"clean-sensor MPC, cycles {LONG_STOP - T_STOP + T_FROM:.0f}-{LONG_STOP:.0f} s": learnt}
+    candidates = {name: m1_std(res) for name, res in oracles.items()}
+    orc = oracles[min(candidates, key=candidates.get)]    # a tie goes to the ILC (listed first)
     runs["oracle"] = (orc, m1_std(orc))
     for name, (res, std) in runs.items():
         figures[name] = {"M1_std_Nm": std, "F_sup_max_N": float(res["Cobot.F_sup"].max()),

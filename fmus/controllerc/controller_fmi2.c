@@ -76,7 +76,8 @@ typedef struct {
     double u_last, weights[9];   /* the QP's parameter vector w, as models/mpc.py */
     /* output disturbance estimate (models/mpc.py DisturbanceEstimate) */
     double dist;                 /* d over the horizon */
-    double y_pred, y_next;       /* the surrogate's prediction of this sample's torque (NAN: none), and of the next */
+    double y_pred;               /* the surrogate's prediction of this sample's torque (NAN: none); the
+                                    solve overwrites it with the next sample's */
     /* learning schedule (models/mpc.py LearningSchedule) */
     int settled, sched_n;
     double sched_sum, sched_last_rms, sched_settled_rms;
@@ -451,7 +452,7 @@ static double mpc_decide(Instance *c, double r) {
     window_state(c);
     c->arg[0] = c->x; c->arg[1] = &r; c->arg[2] = &c->u_last; c->arg[3] = c->weights;
     c->res[0] = c->z_out; c->res[1] = &c->u_next; c->res[2] = &c->violation; c->res[3] = &c->saturated;
-    c->res[4] = c->active_out; c->res[5] = &c->y_next;
+    c->res[4] = c->active_out; c->res[5] = &c->y_pred;   /* the estimate above has used it */
     c->arg[6] = c->lam_start; c->arg[7] = &c->dist;
     t0 = wall_seconds();
     /* the solves of models/mpc.py SOLVE_ATTEMPTS until one succeeds, in attempt_order(first),
@@ -469,7 +470,6 @@ static double mpc_decide(Instance *c, double r) {
     if (flag || !finite) return ramp_down(c, STATUS_SOLVER_FAILED);
     memcpy(c->z, c->z_out, sizeof c->z);
     memcpy(c->active, c->active_out, sizeof c->active);
-    c->y_pred = c->y_next;
     c->first = c->saturated < -0.5 ? FIRST_ATTEMPT_SATURATED_LOW : c->saturated > 0.5 ? FIRST_ATTEMPT_SATURATED_HIGH : 0;
     c->status = STATUS_OK;
     return apply_command(c, c->u_next);
