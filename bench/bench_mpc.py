@@ -297,7 +297,10 @@ def timing(mpc_result) -> dict:
     t_py_step = python_step_times(mpc_result)
     wall_c, internal_c = c_step_times(mpc_result)
     # the pooled figures over all replays, and each replay's (the spread)
-    c_wall = {**stats(np.concatenate(wall_c)), "per_replay": [stats(w) for w in wall_c]}
+    # every replay solves the same QPs (the FMU is deterministic): a step's fastest replay is
+    # the solver's own cost, what the others take on top of it is the machine's jitter
+    c_wall = {**stats(np.concatenate(wall_c)), "per_replay": [stats(w) for w in wall_c],
+              "fastest_replay_per_step": stats(np.min(np.vstack(wall_c), axis=0))}
     c_internal = {**stats(np.concatenate(internal_c)), "per_replay": [stats(w) for w in internal_c]}
     return {"horizon_s": 0.5, "horizon_steps": 50, "n_moves": 10, "model_states": model.nx,
             "model_rank": model.meta.get("rank"), "model_period_samples": model.meta.get("period_samples"),
@@ -308,11 +311,13 @@ def timing(mpc_result) -> dict:
 def timing_line(timing: dict) -> str:
     py, ps, c, ci = (timing[k] for k in ("python_SurrogateMPC_step", "python_SampledMPC_step",
                                          "ControllerC_fmi2DoStep", "ControllerC_internal_solve_time"))
+    cf = c["fastest_replay_per_step"]
     return (f"solve time per step (horizon 0.5 s = 50 steps, 10 moves, {timing['model_states']}-state surrogate): "
             f"Python median {py['median_us']:.0f} us, p99 {py['p99_us']:.0f} us (whole sample step with history "
             f"and window state: median {ps['median_us']:.0f} us, p99 {ps['p99_us']:.0f} us); ControllerC fmi2DoStep median "
             f"{c['median_us']:.1f} us, p99 {c['p99_us']:.1f} us over {len(c['per_replay'])} replays (each: p99 "
-            + " / ".join(f"{r['p99_us']:.1f}" for r in c["per_replay"]) + f" us; internal solve median "
+            + " / ".join(f"{r['p99_us']:.1f}" for r in c["per_replay"]) + f" us; each step's fastest replay: "
+            f"median {cf['median_us']:.1f} us, p99 {cf['p99_us']:.1f} us; internal solve median "
             f"{ci['median_us']:.1f} us, p99 {ci['p99_us']:.1f} us)")
 
 
