@@ -41,8 +41,16 @@ def build_identifier(args, data):
     P = _period_samples(args.period, data)
     q = args.delays
     p = q if args.input_delays is None else args.input_delays
+    if args.segments and args.method != "havokc":
+        raise CliError(f"--segments: only for --method havokc, not {args.method}")
     if args.method == "havokc":
-        return HAVOKc(q=q, p=p, period=P, rank=args.rank)
+        if args.segments < 0:
+            raise CliError(f"--segments must be >= 0, got {args.segments}")
+        if args.segments and not P:
+            raise CliError(f"--segments {args.segments}: phase segments need the task period (--period)")
+        if args.segments > P:
+            raise CliError(f"--segments {args.segments}: at most one per sample of the period ({P})")
+        return HAVOKc(q=q, p=p, period=P, rank=args.rank, segments=args.segments)
     if args.method == "arx":
         return ARX(na=q, nb=p + 1, period=P)
     if args.method == "dmdc":
@@ -69,6 +77,7 @@ def cmd_identify(args) -> int:
     print(f"{args.method}: {model.nx} states, dt = {model.dt:g} s, "
           + (f"rank {m['rank']}, " if "rank" in m else "") + (f"order {m['order']}, " if "order" in m else "")
           + (f"period {m.get('period_samples', 0) * model.dt:g} s, " if m.get("period_samples") else "")
+          + (f"{m['segments']} phase segments, " if m.get("segments") else "")
           + f"identified in {m['fit_time_s']:.3f} s from {data.n} samples -> {saved}")
     return 0
 
@@ -127,6 +136,8 @@ def add_parsers(sub) -> None:
     ide.add_argument("--input-delays", type=int, default=None, help="past-input delays p (default: --delays)")
     ide.add_argument("--period", default="0", help="task period in s for the periodic embedding, 'auto', or 0")
     ide.add_argument("--rank", type=int, default=None, help="HAVOKc/DMDc rank (default: the rank rule)")
+    ide.add_argument("--segments", type=int, default=0,
+                     help="HAVOKc with --period: task-phase segments of the dynamics (default 0: time-invariant)")
     ide.add_argument("--order", type=int, default=None, help="ERA/N4SID order (default: Gavish-Donoho)")
     ide.add_argument("--block-rows", type=int, default=20, help="N4SID block rows")
     ide.add_argument("--resample", action="store_true", help="interpolate non-uniform samples onto a uniform grid")

@@ -281,6 +281,9 @@ class SurrogateMPC:
             raise ValueError("the MPC needs a window model (HAVOKc, ARX or DMDc): its state is measured history")
         if model.nu != 1 or model.ny != 1:
             raise ValueError(f"the MPC needs one input and one output, the model has {model.nu} and {model.ny}")
+        if model.meta.get("segments"):
+            raise ValueError(f"the model's dynamics vary with the task phase ({model.meta['segments']} segments): "
+                             "the MPC takes time-invariant surrogates only; identify without --segments")
         settings.check(model.dt)
         self.model, self.s = model, settings
         self.dt = model.dt

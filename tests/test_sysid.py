@@ -185,6 +185,24 @@ def test_cli_identify_and_validate(tmp_path):
     assert p.returncode == 2 and "--force" in p.stderr
 
 
+def test_cli_identifies_phase_segments_and_refuses_them_without_a_period(tmp_path):
+    data = periodic_varying_data(3)
+    t = np.arange(data.n) * data.dt
+    write_csv(tmp_path / "train.csv", t, {"F": data.u[:, 0], "M1": data.y[:, 0]})
+    args = ["identify", str(tmp_path / "train.csv"), "--input", "F", "--output", "M1", "--method", "havokc",
+            "--delays", "2", "--input-delays", "2", "--rank", "4", "--segments", "4"]
+    p = cosim(*args, "--period", "0.4", "--out", str(tmp_path / "m.npz"))
+    assert p.returncode == 0 and "4 phase segments" in p.stdout, p.stderr
+    p = cosim("validate", str(tmp_path / "m.npz"), str(tmp_path / "train.csv"), "--json", str(tmp_path / "v.json"),
+              "--horizon", "0.1")
+    assert p.returncode == 0, p.stderr
+    assert json.loads((tmp_path / "v.json").read_text())["fit_horizon"] > 99.99
+    p = cosim(*args, "--out", str(tmp_path / "m2.npz"))
+    assert p.returncode == 2 and "--period" in p.stderr and not (tmp_path / "m2.npz").exists()
+    p = cosim(*(a if a != "havokc" else "arx" for a in args), "--period", "0.4", "--out", str(tmp_path / "m3.npz"))
+    assert p.returncode == 2 and "only for --method havokc" in p.stderr
+
+
 def test_cli_refuses_nonuniform_sampling_and_unknown_columns(tmp_path):
     t = np.cumsum(np.r_[0.0, np.full(999, 0.001)])
     t[500:] += 0.0004
@@ -263,3 +281,55 @@ def test_newest_state_by_slicing_equals_the_batch_states(window):
     assert np.array_equal(w.state(y, u), w.states(y, u, np.array([n - 1]))[:, 0])
     with pytest.raises(ValueError, match="need"):
         w.state(y[:w.first], u[:w.first])
+
+
+def periodic_varying_data(seed, N=6000, P=40, K=4, noise=0.0):
+    """A first-order plant whose pole and gain change with the phase of a period-P task,
+    piecewise constant over K segments, plus the task's own periodic torque: the
+    period differences of such a plant follow dy_{k+1} = a(s_k) dy_k + b(s_k) du_k
+    exactly, which a HAVOKc with K phase segments can recover."""
+    rng = np.random.default_rng(seed)
+    a = np.array([0.5, 0.9, 0.7, 0.3])[:K]
+    b = np.array([1.0, 0.4, -0.6, 1.5])[:K]
+    k = np.arange(N)
+    u = rng.normal(size=N)
+    w = np.sin(2 * np.pi * k / P) + 0.5 * np.cos(6 * np.pi * k / P)
+    x = np.zeros(N)
+    for j in range(N - 1):
+        s = (j % P) * K // P
+        x[j + 1] = a[s] * x[j] + b[s] * u[j]
+    y = x + w + noise * rng.normal(size=N)
+    return IOData(u, y, 0.01)
+
+
+def test_havokc_phase_segments_recover_a_periodically_varying_plant(tmp_path):
+    """Noise-free data of a plant whose dynamics change over the task period: the
+    segmented HAVOKc predicts 10 steps ahead to round-off (it is the plant's own
+    structure), the time-invariant one with an error of the size of the variation; the
+    model file keeps the segments, and a segment count the data cannot support is refused."""
+    P = 40
+    train, val = periodic_varying_data(1, P=P), periodic_varying_data(2, P=P)
+    lti = HAVOKc(q=2, p=2, period=P, rank=4, center=False).fit(train).model
+    ltv = HAVOKc(q=2, p=2, period=P, rank=4, center=False, segments=4).fit(train).model
+    assert ltv.segments == 4 and lti.segments == 0
+    for steps in (1, 10):
+        k, y_lti = lti.predict(val, steps)
+        k2, y_ltv = ltv.predict(val, steps)
+        scale = np.std(val.y[k] - val.y[k - P])
+        assert np.sqrt(np.mean((val.y[k] - y_ltv) ** 2)) < 1e-9 * scale
+        assert np.sqrt(np.mean((val.y[k] - y_lti) ** 2)) > 0.1 * scale
+    kf, y_free = ltv.free_run(val)
+    assert np.max(np.abs(val.y[kf] - y_free)) < 1e-8 * np.std(val.y)
+    back = load_model(ltv.save(tmp_path / "ltv.npz"))
+    assert back.segments == 4 and np.array_equal(back.predict(val, 10)[1], ltv.predict(val, 10)[1])
+    with pytest.raises(ValueError, match="phase segment .* too few"):
+        HAVOKc(q=2, p=2, period=P, rank=4, center=False, segments=P).fit(train.head(400))
+    with pytest.raises(ValueError, match="need a period"):
+        HAVOKc(q=2, p=2, segments=4)
+
+
+def test_mpc_refuses_a_phase_varying_surrogate():
+    from models.mpc import SurrogateMPC
+    model = HAVOKc(q=2, p=2, period=40, rank=4, center=False, segments=4).fit(periodic_varying_data(1)).model
+    with pytest.raises(ValueError, match="vary with the task phase"):
+        SurrogateMPC(model)

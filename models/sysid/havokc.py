@@ -23,6 +23,16 @@
 The reduced form (v, plus the period buffers) predicts identically from the
 second sample on; it is what `predict` and `free_run` use, because the
 physical form of a periodic model has thousands of states.
+
+5. Optionally (`segments` K > 0, periodic models only), the reduced dynamics
+   vary with the task's phase: v_{k+1} = Xi_A(s_k) v_k + Xi_B(s_k) du_k with
+   s_k = floor(K (k mod P) / P), one least-squares fit per phase segment in the
+   basis of step 2. The arm's posture changes its inertia over the task, so the
+   response to the support force changes too; a time-invariant fit predicts the
+   period differences with that error (docs/models/sysid.md). Phase 0 is the
+   training data's first sample: data the model predicts, and a controller using
+   it, must count samples from the same task phase. A, B (and `reduced`) stay
+   the time-invariant fit.
 """
 from __future__ import annotations
 
@@ -39,16 +49,24 @@ from .model import Window, WindowModel
 class HavokcModel(WindowModel):
     """HAVOKc model: physical-window state-space (A B C D) plus its reduced form."""
 
-    def __init__(self, *args, window: Window, lift, project, Xi_A, Xi_B, **kw):
+    def __init__(self, *args, window: Window, lift, project, Xi_A, Xi_B, Xi_A_segments=None, Xi_B_segments=None,
+                 **kw):
         super().__init__(*args, window=window, **kw)
         # lift: window = lift @ v ; project: v = project @ window (scaled units folded in)
         self.extras = {"lift": np.asarray(lift), "project": np.asarray(project), "Xi_A": np.asarray(Xi_A),
                        "Xi_B": np.asarray(Xi_B)}
+        if self.segments:
+            if Xi_A_segments is None or len(Xi_A_segments) != self.segments:
+                raise ValueError(f"the model declares {self.segments} phase segments but carries "
+                                 f"{0 if Xi_A_segments is None else len(Xi_A_segments)}")
+            self.extras["Xi_A_segments"] = np.asarray(Xi_A_segments)
+            self.extras["Xi_B_segments"] = np.asarray(Xi_B_segments)
 
     @classmethod
     def from_arrays(cls, A, B, C, D, dt, extras, meta, u_offset, y_offset):
         return cls(A, B, C, D, dt, window=Window(**meta["window"]), lift=extras["lift"], project=extras["project"],
-                   Xi_A=extras["Xi_A"], Xi_B=extras["Xi_B"], meta=meta, u_offset=u_offset, y_offset=y_offset)
+                   Xi_A=extras["Xi_A"], Xi_B=extras["Xi_B"], Xi_A_segments=extras.get("Xi_A_segments"),
+                   Xi_B_segments=extras.get("Xi_B_segments"), meta=meta, u_offset=u_offset, y_offset=y_offset)
 
     def reduced(self):
         """The reduced form as a LinearModel on the state [v, y-buffer, u-buffer]; its
@@ -62,6 +80,28 @@ class HavokcModel(WindowModel):
         else:
             A, B, C, D = Ar, Br, Cd, np.zeros((w.ny, w.nu))
         return LinearModel(A, B, C, D, self.dt, {"method": "havokc-reduced"}, self.u_offset, self.y_offset)
+
+    @property
+    def segments(self) -> int:
+        """Phase segments of the reduced dynamics (0: time-invariant)."""
+        return int(self.meta.get("segments", 0))
+
+    def segment_of(self, k) -> np.ndarray:
+        """Phase segment of the transition from sample k (counted from phase 0)."""
+        P = self.window.period
+        return (np.asarray(k) % P) * self.segments // P
+
+    def _advance(self, V: np.ndarray, du: np.ndarray, ks: np.ndarray) -> np.ndarray:
+        """v_{k+1} for the columns of V = v_k at samples ks, du = du_k (len(ks) x nu)."""
+        e = self.extras
+        if not self.segments:
+            return e["Xi_A"] @ V + e["Xi_B"] @ du.T
+        out = np.empty_like(V)
+        seg = self.segment_of(ks)
+        for s in np.unique(seg):
+            c = seg == s
+            out[:, c] = e["Xi_A_segments"][s] @ V[:, c] + e["Xi_B_segments"][s] @ du[c].T
+        return out
 
     def reduce_state(self, x: np.ndarray) -> np.ndarray:
         nd = self.extras["project"].shape[1]
@@ -80,7 +120,7 @@ class HavokcModel(WindowModel):
         P = w.period
         for i in range(steps):
             du = u[ks + i] - (u[ks + i - P] if P else 0.0)
-            V = e["Xi_A"] @ V + e["Xi_B"] @ du.T
+            V = self._advance(V, du, ks + i)
         Cd = (e["lift"][:w.ny]) @ V                      # newest entry of the (differenced) window
         yhat = Cd.T if not P else Cd.T + y[ks + steps - P]   # steps < P: y_{k+steps-P} is measured
         return ks + steps, yhat + self.y_offset
@@ -97,6 +137,9 @@ class HavokcModel(WindowModel):
         dy = np.empty((n - k0, w.ny))
         dy[0] = y[k0] - (y[k0 - P] if P else 0.0)
         for j in range(n - 1 - k0):
+            if self.segments:
+                s = int(self.segment_of(k0 + j))
+                Xa, Xb = e["Xi_A_segments"][s], e["Xi_B_segments"][s]
             v = Xa @ v + Xb @ drive[j]
             dy[j + 1] = Cy @ v
         if not P:
@@ -118,16 +161,20 @@ class HAVOKc:
     rank   number of singular vectors kept (None: the rule above)
     center subtract the training means (an operating point); off for data of a linear
            system through the origin, where the means would add a spurious constant mode
+    segments  phase segments of the reduced dynamics (0: time-invariant; needs a period)
     """
 
     method = "havokc"
 
     def __init__(self, q: int = 50, p: int | None = None, period: int = 0, rank: int | None = None,
-                 center: bool = True):
+                 center: bool = True, segments: int = 0):
         if q < 1:
             raise ValueError(f"q must be >= 1, got {q}")
+        if segments and not 1 <= segments <= period:
+            raise ValueError(f"segments = {segments}: phase segments need a period and must lie in 1..period "
+                             f"({period} samples)")
         self.q, self.p, self.period, self.rank = q, q - 1 if p is None else p, period, rank
-        self.center = center
+        self.center, self.segments = center, segments
         self.model: HavokcModel | None = None
 
     def fit(self, data: IOData) -> "HAVOKc":
@@ -154,6 +201,7 @@ class HAVOKc:
         Z = np.vstack([V[:, :-1], (du[ks[:-1]] / su).T])
         Xi = V[:, 1:] @ np.linalg.pinv(Z)
         Xi_A, Xi_B = Xi[:, :r], Xi[:, r:] / su            # input back in its own units
+        segmented = self._fit_segments(V, Z, ks[:-1], r, su, data) if self.segments else {}
         scale = window_scales(flat, sy, su)
         lift = scale[:, None] * (Ur * Sr)                 # window = lift @ v
         project = (Ur / Sr).T / scale[None, :]            # v = project @ window
@@ -164,10 +212,26 @@ class HAVOKc:
                 "rank": r, "rank_rule": "given" if self.rank else
                 "all past-input directions + Gavish-Donoho threshold on the output window",
                 "singular_values": S[:min(len(S), 200)].tolist(), **data.provenance(),
-                "fit_time_s": time.perf_counter() - t0}
+                "segments": self.segments, "fit_time_s": time.perf_counter() - t0}
         self.model = HavokcModel(A, B, C, D, data.dt, window=window, lift=lift, project=project, Xi_A=Xi_A,
-                                 Xi_B=Xi_B, meta=meta, u_offset=u_off, y_offset=y_off)
+                                 Xi_B=Xi_B, meta=meta, u_offset=u_off, y_offset=y_off, **segmented)
         return self
+
+    def _fit_segments(self, V, Z, ks, r, su, data) -> dict:
+        """Xi per phase segment: least squares on the transitions starting in the segment."""
+        K, P = self.segments, self.period
+        seg = (ks % P) * K // P
+        XA, XB = [], []
+        for s in range(K):
+            sel = np.nonzero(seg == s)[0]
+            if len(sel) < 2 * Z.shape[0]:
+                raise ValueError(f"{data.source}: phase segment {s} of {K} has {len(sel)} transitions, too few for "
+                                 f"the {Z.shape[0]} coefficients per row (at least twice as many): use fewer "
+                                 f"segments or more periods of data")
+            Xi = np.linalg.lstsq(Z[:, sel].T, V[:, sel + 1].T, rcond=None)[0].T
+            XA.append(Xi[:, :r])
+            XB.append(Xi[:, r:] / su)
+        return {"Xi_A_segments": np.stack(XA), "Xi_B_segments": np.stack(XB)}
 
     def predict(self, data: IOData, steps: int):
         return self.model.predict(data, steps)
