@@ -24,6 +24,9 @@
 2. The MPC with +0.5 kg payload, muscles 20 % weaker than the task controller
    assumes, and 4x the sensor noise: stable, within limits, the same figures;
    and a 180 s run (30 task cycles): the M1 std of every cycle.
+   Also the Python Controller on a phase-segmented surrogate (HAVOKc --segments,
+   from 600 s of `sysid`; ControllerC does not take those yet), with the sensor of
+   `mpc` and with a clean sensor.
 3. Solve time per controller step, median and 99th percentile: the Python
    controller (SurrogateMPC.step; and SampledMPC.step at its sample instants, the
    whole work of a sample) and ControllerC's fmi2DoStep at its sample instants
@@ -44,7 +47,8 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # the surrogates it identifies: bit-reproducible
+import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -72,6 +76,18 @@ NOISE = f'"Task.M1_noise_std" = {NOISE_STD}\n"Task.seed" = 21\n'
 # noise to average), the disturbance estimate (docs/models/mpc.md)
 CLEAN_TUNED = ('"Task.M1_noise_std" = 0.0\n"Controller.r_move" = 1e-6\n"Controller.r_period" = 1e-4\n'
                '"Controller.settle_ratio" = 0\n"Controller.disturbance_gain" = 1.0\n')
+
+# the phase-segmented surrogates (docs/models/sysid.md), both from 600 s of `sysid` with its
+# 0.05 N*m sensor: for that sensor rank 50 (the past-input directions, as the default model)
+# and 24 segments; for a clean sensor rank 62, 24 segments, learning faster (r_period 6e-5)
+SEGMENTED = {"noisy sensor": (50, 24), "clean sensor": (62, 24)}
+SYSID_LONG = 600.0      # s, 100 task periods: enough transitions per phase segment
+CLEAN_SEGMENTED = CLEAN_TUNED.replace('"Controller.r_period" = 1e-4', '"Controller.r_period" = 6e-5')
+
+
+# the controlled runs, in the report's order (the first is `mpc`)
+CONTROLLED = ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it", "MPC, phase-segmented surrogate",
+              "MPC, no sensor noise, tuned for it, phase-segmented surrogate")
 
 
 RECORD = ["Task.M1", "Task.M1_meas", "Task.phase", "Cobot.F_sup", "Cobot.F_demand", "Arm.x_hand", "Arm.z_hand",
@@ -140,6 +156,28 @@ def segment(result, start: float, stop: float) -> np.ndarray:
     part = result[(t >= start - 1e-9) & (t <= stop + 1e-9)].copy()
     part["time"] -= start
     return part
+
+
+def sysid_run(out: Path, name: str, stop: float, noise: float, excitation_seed: int = 1, task_seed: int = 11):
+    """The `sysid` experiment (components, connections, parameters) with these overrides."""
+    import tomllib
+    sysid = tomllib.loads((ROOT / "cosim" / "scenarios" / "sysid.toml").read_text())
+    par = {**sysid["parameters"], "Task.M1_noise_std": noise, "Excitation.seed": excitation_seed,
+           "Task.seed": task_seed}
+    path = scenario(out, name, f'Excitation = {{ fmu = "{FMUS / "Excitation.fmu"}", step = 0.002 }}',
+                    "\n".join(f'"{k}" = "{v}"' for k, v in sysid["connections"].items()),
+                    "\n".join(f'"{k}" = {v}' for k, v in par.items()), stop)
+    return run(path)[1]
+
+
+def segmented_models(out: Path) -> dict[str, Path]:
+    """The phase-segmented surrogates of SEGMENTED, identified from SYSID_LONG s of `sysid`."""
+    from models.sysid import HAVOKc, IOData
+    res = sysid_run(out, "sysid_long", SYSID_LONG, NOISE_STD)
+    data = IOData(res["Cobot.F_demand"], res["Task.M1_meas"], 0.001, ["Cobot.F_demand"], ["Task.M1_meas"],
+                  "sysid_long", float(res["time"][0])).resampled(SAMPLE)
+    return {name: HAVOKc(q=50, p=50, period=round(TASK_PERIOD / SAMPLE), rank=rank, segments=K).fit(data).model
+            .save(out / f"segmented_{rank}_{K}.npz") for name, (rank, K) in SEGMENTED.items()}
 
 
 def status_counts(result) -> dict[str, int]:
@@ -350,6 +388,14 @@ def main(argv=None) -> int:
     _, sharp_long = run(mpc_scenario(out, "mpc_no_noise_sharp", parameters=CLEAN_TUNED, stop=LONG_STOP))
     mpc_sharp = segment(sharp_long, 0.0, T_STOP)
     runs["MPC, no sensor noise, tuned for it"] = (mpc_sharp, m1_std(mpc_sharp))
+    # the Python Controller on the phase-segmented surrogates
+    seg = segmented_models(out)
+    _, r = run(mpc_scenario(out, "mpc_segmented", fmu="Controller",
+                            parameters=NOISE + f'"Controller.model_file" = "{seg["noisy sensor"]}"\n'))
+    runs["MPC, phase-segmented surrogate"] = (r, m1_std(r))
+    _, r = run(mpc_scenario(out, "mpc_no_noise_segmented", fmu="Controller",
+                            parameters=CLEAN_SEGMENTED + f'"Controller.model_file" = "{seg["clean sensor"]}"\n'))
+    runs["MPC, no sensor noise, tuned for it, phase-segmented surrogate"] = (r, m1_std(r))
     # the oracle: the better of the ILC's open-loop profile and the learnt clean-sensor MPC
     orc_ilc, history = oracle(out, unsup)
     learnt = segment(sharp_long, LONG_STOP - T_STOP, LONG_STOP)
@@ -364,17 +410,17 @@ def main(argv=None) -> int:
     figures["oracle"]["ilc_iterations_M1_std_Nm"] = history
     figures["oracle"]["candidates_M1_std_Nm"] = candidates
     figures["oracle"]["from"] = min(candidates, key=candidates.get)
-    for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it", "oracle"):
+    for name in (*CONTROLLED, "oracle"):
         figures[name]["M1_std_per_cycle_Nm"] = m1_std_per_cycle(runs[name][0])
         figures[name]["steady_state"] = steady_state(runs[name][0])
     u, m, o = (figures[k]["M1_std_Nm"] for k in ("unsupported", "MPC", "oracle"))
     figures["MPC"]["reduction_vs_unsupported_percent"] = 100 * (1 - m / u)
     figures["oracle"]["reduction_vs_unsupported_percent"] = 100 * (1 - o / u)
     figures["MPC"]["ratio_to_oracle"] = m / o
-    for name in ("MPC, no sensor noise", "MPC, no sensor noise, tuned for it"):
+    for name in CONTROLLED[1:]:
         figures[name]["ratio_to_oracle"] = figures[name]["M1_std_Nm"] / o
     o_steady = figures["oracle"]["steady_state"]["std_Nm"]
-    for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it"):
+    for name in CONTROLLED:
         figures[name]["steady_state"]["ratio_to_oracle"] = figures[name]["steady_state"]["std_Nm"] / o_steady
     # no controller that learns the task's torque from this sensor can do better than this
     bound = learning_bound(unsup, mpc, figures["oracle"]["steady_state"]["band_rms_Nm"][RESIDUAL_BANDS[-1]])
@@ -420,18 +466,17 @@ def main(argv=None) -> int:
                "machine": platform.node()}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     lines = ["| run | M1 std (N·m) | reduction vs unsupported |", "|---|---|---|"]
-    for name in ("unsupported", "profile playback", "MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it",
-                 "oracle"):
+    for name in ("unsupported", "profile playback", *CONTROLLED, "oracle"):
         std = figures[name]["M1_std_Nm"]
         lines.append(f"| {name} | {std:.4f} | {100 * (1 - std / u):.1f} % |")
     lines += ["", "M1 std per task cycle from 12 s (N·m):"]
-    for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it", "oracle"):
+    for name in (*CONTROLLED, "oracle"):
         lines.append(f"- {name}: " + ", ".join(f"{x:.4f}" for x in figures[name]["M1_std_per_cycle_Nm"]))
     lines += ["", f"the last {STEADY_CYCLES} task cycles ({T_STOP - TASK_PERIOD * STEADY_CYCLES:.0f}-{T_STOP:.0f} s): "
               "M1 std, the part that repeats every cycle and the rest, and by band (N·m; each split adds in squares):", "",
               "| run | std | / oracle | repeats | rest | " + " | ".join(RESIDUAL_BANDS) + " |",
               "|---|---|---|---|---|" + "---|" * len(RESIDUAL_BANDS)]
-    for name in ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it", "oracle"):
+    for name in (*CONTROLLED, "oracle"):
         st = figures[name]["steady_state"]
         ratio = f"{st['ratio_to_oracle']:.2f}" if "ratio_to_oracle" in st else "1"
         bands = " | ".join(f"{st['band_rms_Nm'][b]:.4f}" for b in RESIDUAL_BANDS)

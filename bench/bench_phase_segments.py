@@ -19,7 +19,6 @@ import argparse
 import os
 import platform
 import sys
-import tomllib
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # the fits bit-reproducible (docs/models/sysid.md)
@@ -29,22 +28,11 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import numpy as np  # noqa: E402
 
-from bench_mpc import FMUS, run, scenario  # noqa: E402
+from bench_mpc import sysid_run  # noqa: E402
 from models.sysid import HAVOKc, IOData  # noqa: E402
 
 DT, PERIOD = 0.01, 600
 RANKS, SEGMENTS, STEPS = (50, 62, 80), (0, 12, 24, 48), (10, 25, 50)
-
-
-def sysid_run(out: Path, name: str, stop: float, noise: float, excitation_seed: int, task_seed: int):
-    """The `sysid` scenario's components, connections and parameters, with these overrides."""
-    sysid = tomllib.loads((ROOT / "cosim" / "scenarios" / "sysid.toml").read_text())
-    par = {**sysid["parameters"], "Task.M1_noise_std": noise, "Excitation.seed": excitation_seed,
-           "Task.seed": task_seed}
-    path = scenario(out, name, f'Excitation = {{ fmu = "{FMUS / "Excitation.fmu"}", step = 0.002 }}',
-                    "\n".join(f'"{k}" = "{v}"' for k, v in sysid["connections"].items()),
-                    "\n".join(f'"{k}" = {v}' for k, v in par.items()), stop)
-    return run(path)[1]
 
 
 def io(result, output: str) -> IOData:

@@ -272,6 +272,31 @@ def prediction_matrices(model: WindowModel, N: int):
     return Phi, Gamma
 
 
+def phase_tables(model: WindowModel, N: int):
+    """The horizon's prediction of a phase-segmented HAVOKc (docs/models/sysid.md), for
+    each phase p = k mod P of the newest sample k, on its reduced state v; like
+    prediction_matrices, the horizon is y_{k+2} .. y_{k+N+1} (what u_{k+1}.. can change):
+        dy_{k+2+j} = F[p, j] v_{k+1} + sum_{i<=j} G[p, j, i] du_{k+1+i},
+        v_{k+1} = Xi_A(s_k) v_k + Xi_B(s_k) du_k.
+    With E[q, m] = c Xi_A(s_{q+m}) .. Xi_A(s_{q+1}) = E[q+1, m-1] Xi_A(s_{q+1}) (one matrix
+    product per row): F[p, j] = E[p, j+1], G[p, j, i] = E[p+1+i, j-i] Xi_B(s_{p+1+i})."""
+    e, P = model.extras, model.window.period
+    XA, XB = e["Xi_A_segments"], e["Xi_B_segments"][:, :, 0]
+    c = e["lift"][0]
+    L = P + N + 1                   # phases past P wrap around: E[q, m] is needed for q + m < L
+    seg = model.segment_of(np.arange(L))
+    E = np.zeros((L, N + 1, len(c)))
+    E[:, 0] = c
+    for q in range(L - 2, -1, -1):
+        E[q, 1:] = E[q + 1, :-1] @ XA[seg[q + 1]]
+    EB = np.einsum("qmr,qr->qm", E, XB[seg])       # E[q, m] Xi_B(s_q)
+    G = np.zeros((P, N, N))
+    for p in range(P):
+        for i in range(N):
+            G[p, i:, i] = EB[p + 1 + i, :N - i]
+    return E[:P, 1:], G
+
+
 class SurrogateMPC:
     """MPC on a single-input single-output window model; `step` gives one command."""
 
@@ -281,9 +306,6 @@ class SurrogateMPC:
             raise ValueError("the MPC needs a window model (HAVOKc, ARX or DMDc): its state is measured history")
         if model.nu != 1 or model.ny != 1:
             raise ValueError(f"the MPC needs one input and one output, the model has {model.nu} and {model.ny}")
-        if model.meta.get("segments"):
-            raise ValueError(f"the model's dynamics vary with the task phase ({model.meta['segments']} segments): "
-                             "the MPC takes time-invariant surrogates only; identify without --segments")
         settings.check(model.dt)
         self.model, self.s = model, settings
         self.dt = model.dt
@@ -299,6 +321,9 @@ class SurrogateMPC:
         self.M = M
         self.Gamma, self.block = Gamma, block
         self._baseline_terms(model.window.period)
+        self.phased = bool(model.meta.get("segments"))
+        if self.phased:
+            self._phase_data()
         self.e_off = float(model.y_offset[0]) - Gamma @ np.full(N, float(model.u_offset[0]))
         # the warm-up feedback pushes against the error as the surrogate says the command acts:
         # minus the sign of its step response at the horizon's end (+1 here: the support lowers M1)
@@ -331,6 +356,79 @@ class SurrogateMPC:
                 prev[i] = 1.0
         self.base_rows, self.base_prev = rows, prev
 
+    def _phase_data(self) -> None:
+        """Per phase, what the QP of a phase-segmented surrogate needs: the blocked response
+        of the horizon (scaled, as the QP's variables), its product with F, F's soft rows."""
+        m = self.model
+        if np.any(m.u_offset) or np.any(m.y_offset):
+            raise ValueError("a phase-segmented surrogate must have no offsets (periodic HAVOKc has none)")
+        if self.N >= m.window.period:
+            raise ValueError(f"horizon {self.s.horizon} s ({self.N} samples): with a phase-segmented surrogate it "
+                             f"must be shorter than the period ({m.window.period} samples)")
+        F, G = phase_tables(m, self.N)
+        self.phase_gs = np.einsum("pjn,nm->pjm", G, self.M) * float(self.s.F_cap)
+        self.phase_gtf = np.einsum("pjm,pjr->pmr", self.phase_gs, F)
+        self.phase_fsoft = F[:, self.soft_rows]
+
+    def phase_inputs(self, phase: int) -> tuple:
+        """The step Function's phase-dependent inputs at the phase of the newest sample."""
+        s = int(self.model.segment_of(phase))
+        e = self.model.extras
+        return (self.phase_gs[phase], self.phase_gtf[phase], self.phase_fsoft[phase], e["Xi_A_segments"][s],
+                e["Xi_B_segments"][s, :, 0])
+
+    def _fixed_terms(self, Phi, x, r, u_prev, d, S, c_off):
+        """The model's part of the QP for a time-invariant surrogate: numbers folded in
+        (S x + c_off + base_prev u_prev is the baseline plan)."""
+        nm = self.n_moves
+        Gs_full = self.G * self.f_scale
+        u_off = float(self.model.u_offset[0])
+        # torque over the horizon with dU_b = 0 (one step with the command already decided,
+        # then the baseline plan): Phi A x + Phi B (u_prev - u_off) + e_off + Gamma c
+        #   = P x + p_u u_prev + p_0.
+        # The QP needs only G' (free - r) and the soft points of it: with those rows of P
+        # folded in here (K), a step costs ~1/5 of the multiply-adds of the whole horizon
+        PhiA = Phi @ sp.csr_matrix(self.model.A)
+        PhiB = np.asarray(Phi @ self.model.B).ravel()
+        P = (PhiA + sp.csr_matrix(self.Gamma) @ S).tocsr()
+        p_u = PhiB + self.Gamma @ self.base_prev
+        p_0 = self.e_off - PhiB * u_off + self.Gamma @ c_off
+        rows = sp.vstack([sp.csr_matrix(Gs_full.T) @ P, P[self.soft_rows]]).tocsr()
+        K = ca.mtimes(_casadi_sparse(rows), x)
+        # the disturbance d adds to every predicted torque: to the tracking error as r - d
+        Gt_e0 = K[:nm] + ca.DM(Gs_full.T @ p_u) * u_prev + ca.DM(Gs_full.T @ p_0) - ca.DM(Gs_full.sum(0)) * (r - d)
+        ys = K[nm:] + ca.DM(p_u[self.soft_rows]) * u_prev + ca.DM(p_0[self.soft_rows]) + d
+        # the surrogate's prediction of the next sample's torque (without d), for the
+        # disturbance estimate: y_off + C (A x + B (u_prev - u_off))
+        CA = sp.csr_matrix(sp.csr_matrix(self.model.C) @ sp.csr_matrix(self.model.A))
+        CA.eliminate_zeros()
+        CB = float(np.asarray(self.model.C @ self.model.B).ravel()[0])
+        # a dot product over CA's nonzeros (~100 of 1300): a sparse 1 x nx matrix would loop
+        # over all nx columns in the generated C (~1 us of ControllerC's doStep)
+        y_next = (ca.dot(ca.DM(CA.data), x[CA.indices.tolist()]) + CB * (u_prev - u_off)) \
+            + float(self.model.y_offset[0])
+        return Gt_e0, ys, ca.DM(Gs_full.T @ Gs_full), Gs_full[self.soft_rows], y_next, []
+
+    def _phase_terms(self, Phi, x, r, u_prev, d, S, c_off):
+        """The model's part of the QP for a phase-segmented surrogate: the phase's data as
+        inputs (phase_inputs). The baseline is last period's commands, so the plan's
+        period differences are M dU_b, and with v_{k+1} = Xi_A v_k + Xi_B (u_k - u_{k-P}):
+        predicted torque = y one period earlier + F v_{k+1} + G M dU_b + d."""
+        N, nm, w = self.N, self.n_moves, self.model.window
+        ns, r_dim = len(self.soft_rows), self.model.extras["lift"].shape[1]
+        gs, gtf = ca.MX.sym("gs", N, nm), ca.MX.sym("gtf", nm, r_dim)
+        fsoft, a0, b0 = ca.MX.sym("fsoft", ns, r_dim), ca.MX.sym("a0", r_dim, r_dim), ca.MX.sym("b0", r_dim)
+        project = self.model.extras["project"]
+        v = ca.mtimes(ca.DM(project), x[:project.shape[1]])
+        v1 = ca.mtimes(a0, v) + b0 * (u_prev - x[w.input_index(w.period)])
+        newest_y = w.q * w.ny + w.p * w.nu                 # y_{k-lag} at newest_y + lag
+        y_period = x[[newest_y + w.period - 2 - j for j in range(N)]]   # y_{k+2+j-P}
+        Gt_e0 = ca.mtimes(gs.T, y_period - (r - d)) + ca.mtimes(gtf, v1)
+        ys = y_period[self.soft_rows.tolist()] + ca.mtimes(fsoft, v1) + d
+        y_next = x[newest_y + w.period - 1] + ca.dot(ca.DM(self.model.extras["lift"][0]), v1)   # y_{k+1}
+        extra = [("gs", gs), ("gtf", gtf), ("fsoft", fsoft), ("a0", a0), ("b0", b0)]
+        return Gt_e0, ys, ca.mtimes(gs.T, gs), gs[self.soft_rows.tolist(), :], y_next, extra
+
     # -- the QP as one casadi Function (also what is code-generated for the PLC) --------
     def _build(self, Phi):
         N, nm = self.N, self.n_moves
@@ -338,7 +436,6 @@ class SurrogateMPC:
         # decision variables: the blocked corrections dU_b to the baseline, scaled to O(1):
         # dU_b = f_scale * v (keeps qrqp's KKT well conditioned)
         f = self.f_scale = float(self.s.F_cap)
-        Gs_full = self.G * f
         D = np.eye(nm) - np.eye(nm, k=-1)
         x = ca.MX.sym("x", self.model.nx)                # window state (deviations)
         r = ca.MX.sym("r")                              # torque reference
@@ -358,23 +455,13 @@ class SurrogateMPC:
         c = ca.DM(self.base_prev) * u_prev + ca.DM(c_off)
         if self.base_rows:
             c += ca.mtimes(_casadi_sparse(S), x)
-        # torque over the horizon with dU_b = 0 (one step with the command already decided,
-        # then the baseline plan): Phi A x + Phi B (u_prev - u_off) + e_off + Gamma c
-        #   = P x + p_u u_prev + p_0.
-        # The QP needs only G' (free - r) and the soft points of it: with those rows of P
-        # folded in here (K), a step costs ~1/5 of the multiply-adds of the whole horizon
-        PhiA = Phi @ sp.csr_matrix(self.model.A)
-        PhiB = np.asarray(Phi @ self.model.B).ravel()
-        P = (PhiA + sp.csr_matrix(self.Gamma) @ S).tocsr()
-        p_u = PhiB + self.Gamma @ self.base_prev
-        p_0 = self.e_off - PhiB * u_off + self.Gamma @ c_off
-        rows = sp.vstack([sp.csr_matrix(Gs_full.T) @ P, P[self.soft_rows]]).tocsr()
-        K = ca.mtimes(_casadi_sparse(rows), x)
-        # the disturbance d adds to every predicted torque: to the tracking error as r - d
-        Gt_e0 = K[:nm] + ca.DM(Gs_full.T @ p_u) * u_prev + ca.DM(Gs_full.T @ p_0) - ca.DM(Gs_full.sum(0)) * (r - d)
-        ys = K[nm:] + ca.DM(p_u[self.soft_rows]) * u_prev + ca.DM(p_0[self.soft_rows]) + d
+        # the model's part: the tracking term's gradient at dU_b = 0 (Gt_e0), the predicted torque
+        # at the soft-bound points (ys), G'G, the soft points' rows of G, the next sample's
+        # prediction, and the Function's inputs that carry it (none for a time-invariant model)
+        terms = self._phase_terms if self.phased else self._fixed_terms
+        Gt_e0, ys, GtG, Gsoft, y_next, extra = terms(Phi, x, r, u_prev, d, S, c_off)
         Mp = self.M if self.periodic else np.zeros_like(self.M)   # no period: no period term
-        GtG, DtD, MtM = ca.DM(Gs_full.T @ Gs_full), ca.DM(f * f * (D.T @ D)), ca.DM(f * f * (Mp.T @ Mp))
+        DtD, MtM = ca.DM(f * f * (D.T @ D)), ca.DM(f * f * (Mp.T @ Mp))
         H = ca.blockcat([[2 * (q * GtG + rm * DtD + rp * MtM), ca.DM.zeros(nm, 1)], [ca.DM.zeros(1, nm), 2 * ws]])
         # the plan's jumps at the block starts are dc + D dU_b, dc the baseline's own (the
         # first from u_k); r_move |D dU_b + dc|^2 penalises them, the rate limit bounds them
@@ -382,13 +469,16 @@ class SurrogateMPC:
         dc = ca.vertcat(c[0] - u_prev, *[c[i] - c[i - 1] for i in first[1:]])
         g_moves = q * Gt_e0 + rm * f * ca.mtimes(ca.DM(D.T), dc)
         g = ca.vertcat(2 * g_moves, wl)
-        Gsoft = Gs_full[self.soft_rows]
         # rate rows for the jumps into blocks 1.. (D dU_b + dc); the first jump, from the command
         # applied now, involves dU_0 alone: it narrows dU_0's bounds instead of being a row
         # parallel to them (with both active qrqp's KKT is singular and the solve fails)
         # within a block U moves as the baseline does (last period's commands kept the limit)
-        A0 = ca.DM(np.block([[f * D[1:], np.zeros((nm - 1, 1))],
-                             [Gsoft, -np.ones((ns, 1))], [Gsoft, np.ones((ns, 1))]]))
+        if isinstance(Gsoft, np.ndarray):
+            A0 = ca.DM(np.block([[f * D[1:], np.zeros((nm - 1, 1))],
+                                 [Gsoft, -np.ones((ns, 1))], [Gsoft, np.ones((ns, 1))]]))
+        else:
+            A0 = ca.vertcat(ca.DM(np.hstack([f * D[1:], np.zeros((nm - 1, 1))])),
+                            ca.horzcat(Gsoft, ca.DM(-np.ones((ns, 1)))), ca.horzcat(Gsoft, ca.DM(np.ones((ns, 1)))))
         lba0 = ca.vertcat(-du - dc[1:, 0], -ca.inf * ca.DM.ones(ns), y_lo - ys)
         uba0 = ca.vertcat(du - dc[1:, 0], y_hi - ys, ca.inf * ca.DM.ones(ns))
         # the rows as qrqp gets them: rate rows and soft rows weighted by row_scale
@@ -435,21 +525,14 @@ class SurrogateMPC:
         saturated = on_upper - on_lower * (1 - on_upper)
         # the QP itself (unweighted rows, scaled variables v = z / scale), for checking a solve
         # against another QP solver (bench/bench_mpc_solver.py); not code-generated
-        self.qp_data = ca.Function("mpc_qp_data", [x, r, u_prev, w, d],
+        names = [n for n, _ in extra]
+        extra = [v for _, v in extra]
+        self.qp_data = ca.Function("mpc_qp_data", [x, r, u_prev, w, d, *extra],
                                    [H, g, A0, lba0, uba0, lbx, ubx],
-                                   ["x", "r", "u_prev", "w", "d"], ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
-        # the surrogate's prediction of the next sample's torque (without d), for the
-        # disturbance estimate: y_off + C (A x + B (u_prev - u_off))
-        CA = sp.csr_matrix(sp.csr_matrix(self.model.C) @ sp.csr_matrix(self.model.A))
-        CA.eliminate_zeros()
-        CB = float(np.asarray(self.model.C @ self.model.B).ravel()[0])
-        # a dot product over CA's nonzeros (~100 of 1300): a sparse 1 x nx matrix would loop
-        # over all nx columns in the generated C (~1 us of ControllerC's doStep)
-        y_next = (ca.dot(ca.DM(CA.data), x[CA.indices.tolist()]) + CB * (u_prev - u_off)) \
-            + float(self.model.y_offset[0])
-        self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0, row_scale, lam_bounds, d],
+                                   ["x", "r", "u_prev", "w", "d", *names], ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
+        self.function = ca.Function("mpc_step", [x, r, u_prev, w, z0, row_scale, lam_bounds, d, *extra],
                                     [z, c[0] + z[0], violation, saturated, ca.sign(sol["lam_x"][:nm]), y_next],
-                                    ["x", "r", "u_prev", "w", "z0", "row_scale", "lam_bounds", "d"],
+                                    ["x", "r", "u_prev", "w", "z0", "row_scale", "lam_bounds", "d", *names],
                                     ["z", "u_next", "violation", "saturated", "active", "y_next"])
         s = self.s
         self.du_max = s.rate_limit * self.dt             # N per sample
@@ -507,11 +590,15 @@ class SurrogateMPC:
         self.u_last = min(max(u, self.u_last - du, 0.0), self.u_last + du, self.s.F_cap)
         return self.u_last
 
-    def step(self, x: np.ndarray | None, r: float, d: float = 0.0) -> float:
+    def step(self, x: np.ndarray | None, r: float, d: float = 0.0, phase: int | None = None) -> float:
         """Command for the next sample from the window state x_k (None: history too short)
         and the output disturbance d over the horizon; the command of the previous call is
-        the one applied now. Sets y_next, the surrogate's prediction of the next sample's
+        the one applied now. A phase-segmented surrogate needs the task phase of sample k
+        (model.phase_at). Sets y_next, the surrogate's prediction of the next sample's
         torque (NaN after a step without a solution)."""
+        if self.phased and phase is None:
+            raise ValueError("a phase-segmented surrogate needs the phase of the newest sample")
+        extra = self.phase_inputs(phase) if self.phased else ()
         if x is None:
             return self._ramp_down(MpcStatus.WARMING_UP)
         if not (math.isfinite(r) and math.isfinite(d) and np.all(np.isfinite(x))):
@@ -525,7 +612,8 @@ class SurrogateMPC:
                 try:
                     z, u_next, violation, saturated, active, y_next = self.function(
                         x, r, self.u_last, self.weights, self.z if a.warm else self._cold,
-                        (a.rate_row_weight, a.soft_row_weight), self._active if a.warm else self._cold_lam[i], d)
+                        (a.rate_row_weight, a.soft_row_weight), self._active if a.warm else self._cold_lam[i], d,
+                        *extra)
                 except RuntimeError:
                     continue
                 if float(violation) <= FEASIBILITY_TOL:
@@ -687,6 +775,7 @@ class SampledMPC:
     ramps to zero (status INPUT_NOT_FINITE)."""
 
     def __init__(self, model: WindowModel, settings: MpcSettings = MpcSettings(), t0: float = 0.0):
+        self.model = model
         self.mpc = SurrogateMPC(model, settings)
         self.history = WindowHistory(model, settings.memory_smoothing)
         self.schedule = LearningSchedule(model.window.period, settings.settle_ratio)
@@ -728,7 +817,7 @@ class SampledMPC:
         else:
             self.mpc.set_settled(self.schedule.update(mean - r))
             d = self.disturbance.update(mean, self.mpc.y_next)
-            u = self.mpc.step(x, r, d)
+            u = self.mpc.step(x, r, d, self.model.phase_at(t) if self.mpc.phased else None)
         self.history.push_command(u)
         self.command = u
         return u

@@ -521,3 +521,111 @@ def test_learning_settings_out_of_range_are_refused(project_fmus, name, value):
     """A settle ratio or disturbance gain outside 0..1, or a negative settled weight, is
     refused at initialisation by both controllers (the Python one names the parameter)."""
     assert_both_controllers_refuse(project_fmus, name, value)
+
+
+# -- phase-segmented surrogates (HAVOKc --segments): the Python controller only -------------
+
+def periodically_varying_plant(P=40, K=4):
+    """A first-order plant whose pole and gain change over the task period (4 segments),
+    plus a periodic task torque; the support lowers the torque in every segment."""
+    a, b = np.array([0.6, 0.7, 0.65, 0.55]), np.array([-0.05, -0.04, -0.06, -0.045])
+
+    def step(x, u, k):
+        s = (k % P) * K // P
+        return a[s] * x + b[s] * u
+    return step, (lambda k: np.sin(2 * np.pi * k / P))
+
+
+def test_phase_segmented_surrogate_learns_a_periodically_varying_plant_in_few_periods():
+    """Identified (noise-free) with 4 phase segments, the surrogate is the plant itself;
+    time-invariant, it is off by the variation. In closed loop (move and period weights
+    near 0, so only the model limits the learning), M1_ref = -4 N*m: the segmented MPC
+    is at the reference after 3 periods (measured max error 4.0e-7 N*m over the 4th;
+    asserted < 1e-5), the time-invariant one still 3.4e-2 off (asserted > 1e-3), and
+    both end at zero steady-state error (measured 3.6e-7 / 4.2e-7; asserted < 1e-5)."""
+    P = 40
+    plant, task = periodically_varying_plant(P)
+    rng = np.random.default_rng(3)
+    n = 4000
+    u = np.where(rng.random(n) < 0.5, 10.0, 50.0)
+    x = np.zeros(n)
+    for k in range(n - 1):
+        x[k + 1] = plant(x[k], u[k], k)
+    data = IOData(u, x + task(np.arange(n)), 0.01)
+    error = {}
+    for segments in (4, 0):
+        model = HAVOKc(q=2, p=2, period=P, rank=4, center=False, segments=segments).fit(data).model
+        ctrl = SampledMPC(model, MpcSettings(horizon=0.3, r_move=1e-9, r_period=1e-6, settle_ratio=0.0))
+        xs, u_applied, e = 0.0, 0.0, []
+        for k in range(20 * P):
+            y = xs + task(k)
+            e.append(abs(y + 4.0))
+            u_next = ctrl.step(k * model.dt, y, -4.0)
+            assert k <= model.window.first or ctrl.status == MpcStatus.OK
+            xs, u_applied = plant(xs, u_applied, k), u_next
+        error[segments] = np.array(e)
+    assert np.max(error[4][3 * P:4 * P]) < 1e-5 and np.max(error[0][3 * P:4 * P]) > 1e-3
+    assert np.max(error[4][-P:]) < 1e-5 and np.max(error[0][-P:]) < 1e-5
+
+
+def segmented_copy(model, K: int):
+    """The model with K phase segments that all have its time-invariant dynamics."""
+    from models.sysid.havokc import HavokcModel
+    e = model.extras
+    return HavokcModel(model.A, model.B, model.C, model.D, model.dt, window=model.window, lift=e["lift"],
+                       project=e["project"], Xi_A=e["Xi_A"], Xi_B=e["Xi_B"],
+                       Xi_A_segments=np.repeat(e["Xi_A"][None], K, 0), Xi_B_segments=np.repeat(e["Xi_B"][None], K, 0),
+                       meta={**model.meta, "segments": K, "phase_origin_s": 0.0}, u_offset=model.u_offset,
+                       y_offset=model.y_offset)
+
+
+def test_phase_path_with_equal_segments_gives_the_time_invariant_commands(project_fmus):
+    """The QP of a segmented surrogate (the phase's prediction as the step Function's
+    inputs, on the reduced state) is the same problem as the time-invariant one when all
+    segments are equal: the default surrogate in closed loop with itself, a periodic
+    torque on top, the disturbance estimate on. The commands agree to round-off
+    (measured 2e-13 N over 20 s; asserted 1e-9 N)."""
+    model = load_model(MODEL)
+    fixed = SampledMPC(model, MpcSettings(disturbance_gain=1.0))
+    phased = SampledMPC(segmented_copy(model, 6), MpcSettings(disturbance_gain=1.0))
+    assert phased.mpc.phased and not fixed.mpc.phased
+    A, B, C = model._A, model.B[:, 0], model.C[0]
+    x, diff, n_ok = np.zeros(model.nx), 0.0, 0
+    for k in range(2000):
+        y = float(C @ x) + 2.0 * np.sin(2 * np.pi * k / 600)
+        u = fixed.step(k * model.dt, y, -3.0)
+        diff = max(diff, abs(u - phased.step(k * model.dt, y, -3.0)))
+        n_ok += fixed.status == MpcStatus.OK
+        x = A @ x + B * u
+    assert n_ok > 1000 and diff < 1e-9, (n_ok, diff)
+
+
+def test_controller_fmu_runs_a_phase_segmented_surrogate_and_controller_c_refuses_it(project_fmus, tmp_path):
+    """A surrogate with 6 phase segments identified from the `sysid` run, given to the
+    Controller FMU as model_file: fed 8 s of measured torque, its commands are those of
+    SampledMPC in-process (the phase counted from the FMU's time as from the training
+    data's), 1e-9 N. ControllerC's build refuses such a model, naming it."""
+    from fmpy.util import read_csv
+    from fmus.controllerc.build import build_controller_c
+    from harness import FmuHarness
+    from models.sysid import load_csv
+    data = load_csv(ROOT / "build" / "models" / "sysid" / "results.csv", ["Cobot.F_demand"],
+                    ["Task.M1_meas"]).resampled(0.01)
+    path = HAVOKc(q=50, p=50, period=600, rank=50, segments=6).fit(data).model.save(tmp_path / "segmented.npz")
+    model = load_model(path)
+    assert model.meta["phase_origin_s"] == pytest.approx(0.01)
+    m1 = read_csv(ROOT / "build" / "models" / "sysid" / "results.csv")["Task.M1_meas"][:8000]
+    dut = FmuHarness(project_fmus / "Controller.fmu", ["M1_meas"], ["F_cmd", "status"],
+                     {"M1_ref": -3.0, "model_file": str(path)}, stop=10.0)
+    ref = SampledMPC(model, MpcSettings())
+    F_fmu, F_ref, statuses = [], [], []
+    for k, y in enumerate(m1):
+        out = dut.step(1e-3, M1_meas=float(y))
+        F_ref.append(ref.step(k * 1e-3, float(y), -3.0))
+        F_fmu.append(out["F_cmd"])
+        statuses.append(out["status"])
+    dut.close()
+    assert statuses.count(0) > 1000 and set(statuses) <= {0, 1}
+    assert np.max(np.abs(np.array(F_fmu) - np.array(F_ref))) < 1e-9
+    with pytest.raises(ValueError, match="segmented.npz: a phase-segmented surrogate .* not supported by ControllerC"):
+        build_controller_c(path, tmp_path / "c")

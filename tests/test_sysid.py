@@ -327,9 +327,3 @@ def test_havokc_phase_segments_recover_a_periodically_varying_plant(tmp_path):
     with pytest.raises(ValueError, match="need a period"):
         HAVOKc(q=2, p=2, segments=4)
 
-
-def test_mpc_refuses_a_phase_varying_surrogate():
-    from models.mpc import SurrogateMPC
-    model = HAVOKc(q=2, p=2, period=40, rank=4, center=False, segments=4).fit(periodic_varying_data(1)).model
-    with pytest.raises(ValueError, match="vary with the task phase"):
-        SurrogateMPC(model)

@@ -109,6 +109,10 @@ def build_controller_c(model_path: Path, out_dir: Path, settings=None) -> Path:
     from fmus.controller_fmu import PORTS
     settings = settings or MpcSettings()
     mpc = SurrogateMPC(load_model(model_path), settings)   # refuses models that are not SISO window models
+    if mpc.phased:
+        raise ValueError(f"{model_path}: a phase-segmented surrogate (--segments) is not supported by ControllerC "
+                         "yet (its per-phase tables are not generated); use the Python Controller or a "
+                         "time-invariant model")
     guid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"exocosim-ControllerC-{file_sha256(Path(model_path))}-{settings}"))
     with tempfile.TemporaryDirectory(prefix="controllerc_") as tmp:
         root = Path(tmp)

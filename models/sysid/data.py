@@ -12,7 +12,8 @@ from ..tables import DataError, read_columns  # noqa: F401  (DataError: part of 
 
 @dataclass
 class IOData:
-    """Uniformly sampled signals: u (N x nu), y (N x ny), sample period dt (s)."""
+    """Uniformly sampled signals: u (N x nu), y (N x ny), sample period dt (s); sample k
+    is at time t0 + k dt."""
 
     u: np.ndarray
     y: np.ndarray
@@ -20,6 +21,7 @@ class IOData:
     input_names: list[str] = field(default_factory=list)
     output_names: list[str] = field(default_factory=list)
     source: str = ""
+    t0: float = 0.0
 
     def __post_init__(self):
         self.u = np.asarray(self.u, float).reshape(len(self.u), -1)
@@ -67,7 +69,7 @@ class IOData:
         sl = slice(1, 1 + m * k)
         mean = lambda x: x[sl].reshape(m, k, -1).mean(axis=1)
         return IOData(mean(self.u), mean(self.y), dt, self.input_names, self.output_names,
-                      f"{self.source} (block means over {k} samples)")
+                      f"{self.source} (block means over {k} samples)", self.t0 + k * self.dt)
 
 
 def load_csv(path: str | Path, inputs: list[str], outputs: list[str], resample: bool = False,
@@ -97,7 +99,7 @@ def load_csv(path: str | Path, inputs: list[str], outputs: list[str], resample: 
         grid = t[0] + dt * np.arange(int(np.floor((t[-1] - t[0]) / dt)) + 1)
         u = np.column_stack([np.interp(grid, t, c) for c in u.T])
         y = np.column_stack([np.interp(grid, t, c) for c in y.T])
-    return IOData(u, y, dt, inputs, outputs, str(path))
+    return IOData(u, y, dt, inputs, outputs, str(path), float(t[0]))
 
 
 def estimate_period(y: np.ndarray, dt: float, min_period: float = 1.0, threshold: float = 0.8) -> float:

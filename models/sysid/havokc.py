@@ -30,9 +30,9 @@ physical form of a periodic model has thousands of states.
    basis of step 2. The arm's posture changes its inertia over the task, so the
    response to the support force changes too; a time-invariant fit predicts the
    period differences with that error (docs/models/sysid.md). Phase 0 is the
-   training data's first sample: data the model predicts, and a controller using
-   it, must count samples from the same task phase. A, B (and `reduced`) stay
-   the time-invariant fit.
+   training data's first sample, at time `phase_origin_s` (meta): data the model
+   predicts must start at the same task phase, and a controller counts the phase
+   from that time (`phase_at`). A, B (and `reduced`) stay the time-invariant fit.
 """
 from __future__ import annotations
 
@@ -85,6 +85,10 @@ class HavokcModel(WindowModel):
     def segments(self) -> int:
         """Phase segments of the reduced dynamics (0: time-invariant)."""
         return int(self.meta.get("segments", 0))
+
+    def phase_at(self, t: float) -> int:
+        """Phase (sample index mod P) of the sample at time t, counted as in the training data."""
+        return round((t - float(self.meta.get("phase_origin_s", 0.0))) / self.dt) % self.window.period
 
     def segment_of(self, k) -> np.ndarray:
         """Phase segment of the transition from sample k (counted from phase 0)."""
@@ -212,7 +216,8 @@ class HAVOKc:
                 "rank": r, "rank_rule": "given" if self.rank else
                 "all past-input directions + Gavish-Donoho threshold on the output window",
                 "singular_values": S[:min(len(S), 200)].tolist(), **data.provenance(),
-                "segments": self.segments, "fit_time_s": time.perf_counter() - t0}
+                "segments": self.segments, **({"phase_origin_s": data.t0} if self.segments else {}),
+                "fit_time_s": time.perf_counter() - t0}
         self.model = HavokcModel(A, B, C, D, data.dt, window=window, lift=lift, project=project, Xi_A=Xi_A,
                                  Xi_B=Xi_B, meta=meta, u_offset=u_off, y_offset=y_off, **segmented)
         return self
