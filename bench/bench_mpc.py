@@ -25,8 +25,8 @@
    assumes, and 4x the sensor noise: stable, within limits, the same figures;
    and a 180 s run (30 task cycles): the M1 std of every cycle.
    Also the Python Controller on a phase-segmented surrogate (HAVOKc --segments,
-   from 600 s of `sysid`; ControllerC does not take those yet), with the sensor of
-   `mpc` and with a clean sensor.
+   from 600 s of `sysid`), with the sensor of `mpc` and with a clean sensor, and the
+   solve time of a ControllerC built from the latter.
 3. Solve time per controller step, median and 99th percentile: the Python
    controller (SurrogateMPC.step; and SampledMPC.step at its sample instants, the
    whole work of a sample) and ControllerC's fmi2DoStep at its sample instants
@@ -245,13 +245,14 @@ def python_solve_times(n: int = 1500) -> np.ndarray:
 C_REPLAYS = 3   # ControllerC's timing replays: a VM's jitter (steal time) moves a single replay's p99
 
 
-def c_step_times(mpc_result, replays: int = C_REPLAYS) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def c_step_times(mpc_result, replays: int = C_REPLAYS, fmu: Path = FMUS / "ControllerC.fmu") \
+        -> tuple[list[np.ndarray], list[np.ndarray]]:
     """fmi2DoStep of ControllerC at its sample instants, fed the torque of an MPC run; each
     replay on a new instance: (wall times, the FMU's own solve_time) per replay."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
     import ctypes
-    path = str(FMUS / "ControllerC.fmu")
+    path = str(fmu)
     md = read_model_description(path)
     vr = {v.name: v.valueReference for v in md.modelVariables}
     unzipped = extract(path)
@@ -457,6 +458,14 @@ def main(argv=None) -> int:
             "status_counts": status_counts(long_run)}
 
     times = timing(mpc)
+    # ControllerC on the clean-sensor phase-segmented surrogate (its tables compiled in), replaying
+    # the torque of that run with the Python Controller (the same commands)
+    from fmus.controllerc.build import build_controller_c
+    seg_fmu = build_controller_c(seg["clean sensor"], out / "ControllerC_segmented")
+    seg_walls, _ = c_step_times(runs["MPC, no sensor noise, tuned for it, phase-segmented surrogate"][0], fmu=seg_fmu)
+    times["ControllerC_segmented_fmi2DoStep"] = {
+        **stats(np.concatenate(seg_walls)), "per_replay": [stats(w) for w in seg_walls],
+        "fastest_replay_per_step": stats(np.min(np.vstack(seg_walls), axis=0)), "fmu_MB": seg_fmu.stat().st_size / 1e6}
     summary = {"window_s": [T_FROM, T_STOP], "reference_Nm": REF, "figures": figures, "robustness": robust,
                "long_run": long, "timing": times,
                "oracle": "the better of: iterative learning control on the full co-simulation (until an "
@@ -502,7 +511,12 @@ def main(argv=None) -> int:
                      f"{r['status_counts']} |")
     lines += ["", f"long run (ControllerC, {LONG_STOP:.0f} s), M1 std per task cycle from {T_FROM:.0f} s (N·m): "
               + ", ".join(f"{x:.4f}" for x in long["M1_std_per_cycle_Nm"]) + f"; status counts {long['status_counts']}"]
+    cs = times["ControllerC_segmented_fmi2DoStep"]
     lines += ["", timing_line(times),
+              f"ControllerC on the phase-segmented surrogate (clean sensor; {cs['fmu_MB']:.1f} MB FMU): fmi2DoStep "
+              f"median {cs['median_us']:.1f} us, p99 {cs['p99_us']:.1f} us over {len(cs['per_replay'])} replays "
+              f"(each: p99 " + " / ".join(f"{r['p99_us']:.1f}" for r in cs["per_replay"])
+              + f" us; each step's fastest replay: p99 {cs['fastest_replay_per_step']['p99_us']:.1f} us)",
               f"MPC / oracle residual: {m / o:.2f}; oracle: {figures['oracle']['from']} (candidates: "
               + ", ".join(f"{k} {v:.4f}" for k, v in candidates.items()) + "); ILC iterations: "
               + ", ".join(f"{h:.4f}" for h in history)]

@@ -357,25 +357,35 @@ class SurrogateMPC:
         self.base_rows, self.base_prev = rows, prev
 
     def _phase_data(self) -> None:
-        """Per phase, what the QP of a phase-segmented surrogate needs: the blocked response
-        of the horizon (scaled, as the QP's variables), its product with F, F's soft rows."""
+        """Per phase p, what the QP of a phase-segmented surrogate needs, folded as far as
+        the phase allows (a step then costs no more than a time-invariant one): with
+        v_{k+1} = A0 dw + b0 du_k (A0 = Xi_A(s_p) project, b0 = Xi_B(s_p), dw the state's
+        difference window, du_k = u_k - u_{k-P}) and Gs = G_p M (scaled as the QP's variables):
+        gs = Gs, gtg = Gs'Gs; Gs'F_p v_{k+1} = wx dw + gb du_k; the soft rows of F_p v_{k+1}
+        = wsoft dw + fb du_k; the next sample's dy = wy dw + cb du_k."""
         m = self.model
         if np.any(m.u_offset) or np.any(m.y_offset):
             raise ValueError("a phase-segmented surrogate must have no offsets (periodic HAVOKc has none)")
         if self.N >= m.window.period:
             raise ValueError(f"horizon {self.s.horizon} s ({self.N} samples): with a phase-segmented surrogate it "
                              f"must be shorter than the period ({m.window.period} samples)")
+        e = m.extras
         F, G = phase_tables(m, self.N)
-        self.phase_gs = np.einsum("pjn,nm->pjm", G, self.M) * float(self.s.F_cap)
-        self.phase_gtf = np.einsum("pjm,pjr->pmr", self.phase_gs, F)
-        self.phase_fsoft = F[:, self.soft_rows]
+        seg = m.segment_of(np.arange(m.window.period))
+        A0 = (e["Xi_A_segments"] @ e["project"])[seg]              # per phase, r x nd
+        b0 = e["Xi_B_segments"][seg, :, 0]                          # per phase, r
+        gs = np.einsum("pjn,nm->pjm", G, self.M) * float(self.s.F_cap)
+        gtf = np.einsum("pjm,pjr->pmr", gs, F)
+        fsoft = F[:, self.soft_rows]
+        c = e["lift"][0]
+        self.phase_data = {
+            "gs": gs, "gtg": np.einsum("pjm,pjn->pmn", gs, gs),
+            "wx": gtf @ A0, "wsoft": fsoft @ A0, "wy": np.einsum("r,prd->pd", c, A0),
+            "gb": np.einsum("pmr,pr->pm", gtf, b0), "fb": np.einsum("psr,pr->ps", fsoft, b0), "cb": b0 @ c}
 
     def phase_inputs(self, phase: int) -> tuple:
         """The step Function's phase-dependent inputs at the phase of the newest sample."""
-        s = int(self.model.segment_of(phase))
-        e = self.model.extras
-        return (self.phase_gs[phase], self.phase_gtf[phase], self.phase_fsoft[phase], e["Xi_A_segments"][s],
-                e["Xi_B_segments"][s, :, 0])
+        return tuple(table[phase] for table in self.phase_data.values())
 
     def _fixed_terms(self, Phi, x, r, u_prev, d, S, c_off):
         """The model's part of the QP for a time-invariant surrogate: numbers folded in
@@ -411,23 +421,21 @@ class SurrogateMPC:
 
     def _phase_terms(self, Phi, x, r, u_prev, d, S, c_off):
         """The model's part of the QP for a phase-segmented surrogate: the phase's data as
-        inputs (phase_inputs). The baseline is last period's commands, so the plan's
-        period differences are M dU_b, and with v_{k+1} = Xi_A v_k + Xi_B (u_k - u_{k-P}):
-        predicted torque = y one period earlier + F v_{k+1} + G M dU_b + d."""
+        inputs (_phase_data, phase_inputs). The baseline is last period's commands, so the
+        plan's period differences are M dU_b: predicted torque = y one period earlier +
+        F_p v_{k+1} + G_p M dU_b + d."""
         N, nm, w = self.N, self.n_moves, self.model.window
-        ns, r_dim = len(self.soft_rows), self.model.extras["lift"].shape[1]
-        gs, gtf = ca.MX.sym("gs", N, nm), ca.MX.sym("gtf", nm, r_dim)
-        fsoft, a0, b0 = ca.MX.sym("fsoft", ns, r_dim), ca.MX.sym("a0", r_dim, r_dim), ca.MX.sym("b0", r_dim)
-        project = self.model.extras["project"]
-        v = ca.mtimes(ca.DM(project), x[:project.shape[1]])
-        v1 = ca.mtimes(a0, v) + b0 * (u_prev - x[w.input_index(w.period)])
+        ns, nd = len(self.soft_rows), self.model.extras["project"].shape[1]
+        shapes = {"gs": (N, nm), "gtg": (nm, nm), "wx": (nm, nd), "wsoft": (ns, nd), "wy": (nd, 1), "gb": (nm, 1),
+                  "fb": (ns, 1), "cb": (1, 1)}
+        v = {name: ca.MX.sym(name, *shape) for name, shape in shapes.items()}
+        dw, du = x[:nd], u_prev - x[w.input_index(w.period)]
         newest_y = w.q * w.ny + w.p * w.nu                 # y_{k-lag} at newest_y + lag
         y_period = x[[newest_y + w.period - 2 - j for j in range(N)]]   # y_{k+2+j-P}
-        Gt_e0 = ca.mtimes(gs.T, y_period - (r - d)) + ca.mtimes(gtf, v1)
-        ys = y_period[self.soft_rows.tolist()] + ca.mtimes(fsoft, v1) + d
-        y_next = x[newest_y + w.period - 1] + ca.dot(ca.DM(self.model.extras["lift"][0]), v1)   # y_{k+1}
-        extra = [("gs", gs), ("gtf", gtf), ("fsoft", fsoft), ("a0", a0), ("b0", b0)]
-        return Gt_e0, ys, ca.mtimes(gs.T, gs), gs[self.soft_rows.tolist(), :], y_next, extra
+        Gt_e0 = ca.mtimes(v["gs"].T, y_period - (r - d)) + ca.mtimes(v["wx"], dw) + v["gb"] * du
+        ys = y_period[self.soft_rows.tolist()] + ca.mtimes(v["wsoft"], dw) + v["fb"] * du + d
+        y_next = x[newest_y + w.period - 1] + ca.dot(v["wy"], dw) + v["cb"] * du      # y_{k+1}
+        return Gt_e0, ys, v["gtg"], v["gs"][self.soft_rows.tolist(), :], y_next, list(v.items())
 
     # -- the QP as one casadi Function (also what is code-generated for the PLC) --------
     def _build(self, Phi):

@@ -600,11 +600,12 @@ def test_phase_path_with_equal_segments_gives_the_time_invariant_commands(projec
     assert n_ok > 1000 and diff < 1e-9, (n_ok, diff)
 
 
-def test_controller_fmu_runs_a_phase_segmented_surrogate_and_controller_c_refuses_it(project_fmus, tmp_path):
-    """A surrogate with 6 phase segments identified from the `sysid` run, given to the
-    Controller FMU as model_file: fed 8 s of measured torque, its commands are those of
-    SampledMPC in-process (the phase counted from the FMU's time as from the training
-    data's), 1e-9 N. ControllerC's build refuses such a model, naming it."""
+def test_both_controller_fmus_run_a_phase_segmented_surrogate_alike(project_fmus, tmp_path):
+    """A surrogate with 6 phase segments identified from the `sysid` run: the Controller
+    FMU given it as model_file, and a ControllerC built from it (the per-phase tables
+    compiled in), fed 8 s of measured torque, give the commands of SampledMPC in-process
+    (the phase counted from the FMU's time as from the training data's): measured 0.0 N
+    for both over 20 s; asserted 1e-9 N and 1e-6 N."""
     from fmpy.util import read_csv
     from fmus.controllerc.build import build_controller_c
     from harness import FmuHarness
@@ -615,17 +616,15 @@ def test_controller_fmu_runs_a_phase_segmented_surrogate_and_controller_c_refuse
     model = load_model(path)
     assert model.meta["phase_origin_s"] == pytest.approx(0.01)
     m1 = read_csv(ROOT / "build" / "models" / "sysid" / "results.csv")["Task.M1_meas"][:8000]
-    dut = FmuHarness(project_fmus / "Controller.fmu", ["M1_meas"], ["F_cmd", "status"],
-                     {"M1_ref": -3.0, "model_file": str(path)}, stop=10.0)
     ref = SampledMPC(model, MpcSettings())
-    F_fmu, F_ref, statuses = [], [], []
-    for k, y in enumerate(m1):
-        out = dut.step(1e-3, M1_meas=float(y))
-        F_ref.append(ref.step(k * 1e-3, float(y), -3.0))
-        F_fmu.append(out["F_cmd"])
-        statuses.append(out["status"])
-    dut.close()
-    assert statuses.count(0) > 1000 and set(statuses) <= {0, 1}
-    assert np.max(np.abs(np.array(F_fmu) - np.array(F_ref))) < 1e-9
-    with pytest.raises(ValueError, match="segmented.npz: a phase-segmented surrogate .* not supported by ControllerC"):
-        build_controller_c(path, tmp_path / "c")
+    F_ref = [ref.step(k * 1e-3, float(y), -3.0) for k, y in enumerate(m1)]
+    fmus = {"Controller": (project_fmus / "Controller.fmu", {"model_file": str(path)}),
+            "ControllerC": (build_controller_c(path, tmp_path / "c"), {})}
+    for name, (fmu, parameters) in fmus.items():
+        dut = FmuHarness(fmu, ["M1_meas"], ["F_cmd", "status"], {"M1_ref": -3.0, **parameters}, stop=10.0)
+        outs = [dut.step(1e-3, M1_meas=float(y)) for y in m1]
+        dut.close()
+        statuses = [o["status"] for o in outs]
+        assert statuses.count(0) > 1000 and set(statuses) <= {0, 1}, name
+        diff = np.max(np.abs(np.array([o["F_cmd"] for o in outs]) - np.array(F_ref)))
+        assert diff < (1e-9 if name == "Controller" else 1e-6), (name, diff)

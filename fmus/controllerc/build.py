@@ -19,6 +19,7 @@ from xml.dom.minidom import parseString
 from xml.etree.ElementTree import SubElement, tostring
 
 import casadi as ca
+import numpy as np
 
 HERE = Path(__file__).parent
 # -O2, not -O3: the QP solve's median was 7-10 % faster at -O2 (20.3 against 22.5 us,
@@ -66,8 +67,19 @@ def write_config(path: Path, mpc, ports, guid: str) -> None:
               _c_array("ATTEMPT_ROW_SCALE", "double", [repr(float(v)) for a in SOLVE_ATTEMPTS
                                                        for v in (a.rate_row_weight, a.soft_row_weight)]),
               _c_array("ATTEMPT_LAM_BOUNDS", "double", [repr(a.lam_bounds) for a in SOLVE_ATTEMPTS]),
-              "#endif", ""]
+              *phase_tables(mpc), "#endif", ""]
     path.write_text("\n".join(lines))
+
+
+def phase_tables(mpc) -> list[str]:
+    """A phase-segmented surrogate's per-phase QP data (SurrogateMPC.phase_inputs) as
+    compiled-in tables, each matrix column-major as casadi reads it; PHASED 0 otherwise."""
+    if not mpc.phased:
+        return ["#define PHASED 0"]
+    m = mpc.model
+    flat = lambda arrays: [repr(float(v)) for a in arrays for v in np.asarray(a).ravel(order="F")]
+    return ["#define PHASED 1", f"#define PHASE_ORIGIN {float(m.meta['phase_origin_s'])!r}",
+            *(_c_array(f"PHASE_{name.upper()}", "double", flat(table)) for name, table in mpc.phase_data.items())]
 
 
 def model_description(guid: str) -> bytes:
@@ -109,10 +121,6 @@ def build_controller_c(model_path: Path, out_dir: Path, settings=None) -> Path:
     from fmus.controller_fmu import PORTS
     settings = settings or MpcSettings()
     mpc = SurrogateMPC(load_model(model_path), settings)   # refuses models that are not SISO window models
-    if mpc.phased:
-        raise ValueError(f"{model_path}: a phase-segmented surrogate (--segments) is not supported by ControllerC "
-                         "yet (its per-phase tables are not generated); use the Python Controller or a "
-                         "time-invariant model")
     guid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"exocosim-ControllerC-{file_sha256(Path(model_path))}-{settings}"))
     with tempfile.TemporaryDirectory(prefix="controllerc_") as tmp:
         root = Path(tmp)

@@ -76,6 +76,7 @@ typedef struct {
     double u_last, weights[9];   /* the QP's parameter vector w, as models/mpc.py */
     /* output disturbance estimate (models/mpc.py DisturbanceEstimate) */
     double dist;                 /* d over the horizon */
+    int phase;                   /* task phase of the newest sample (a phase-segmented surrogate) */
     double y_pred;               /* the surrogate's prediction of this sample's torque (NAN: none); the
                                     solve overwrites it with the next sample's */
     /* learning schedule (models/mpc.py LearningSchedule) */
@@ -454,6 +455,18 @@ static double mpc_decide(Instance *c, double r) {
     c->res[0] = c->z_out; c->res[1] = &c->u_next; c->res[2] = &c->violation; c->res[3] = &c->saturated;
     c->res[4] = c->active_out; c->res[5] = &c->y_pred;   /* the estimate above has used it */
     c->arg[6] = c->lam_start; c->arg[7] = &c->dist;
+#if PHASED
+    /* the phase's prediction (models/mpc.py SurrogateMPC.phase_inputs, in that order): a row
+       of each compiled-in table, as long as the Function's input */
+    {
+        static const double *const tables[] = {PHASE_GS, PHASE_GTG, PHASE_WX, PHASE_WSOFT, PHASE_WY, PHASE_GB,
+                                               PHASE_FB, PHASE_CB};
+        for (j = 0; j < 8; j++) {
+            const casadi_int *sp = mpc_step_sparsity_in(8 + j);   /* dense: rows, columns, ... */
+            c->arg[8 + j] = tables[j] + (size_t)c->phase * (size_t)(sp[0] * sp[1]);
+        }
+    }
+#endif
     t0 = wall_seconds();
     /* the solves of models/mpc.py SOLVE_ATTEMPTS until one succeeds, in attempt_order(first),
        at most max_attempts of them */
@@ -491,6 +504,12 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean no
     mean = c->count ? c->sum / c->count : c->last_finite;
     c->sum = 0.0; c->count = 0; c->bad = 0;
     c->last_finite = mean;
+#if PHASED
+    {   /* the phase of this sample counted as in the training data (models/sysid HavokcModel.phase_at) */
+        long long k = llround((t - PHASE_ORIGIN) / MODEL_DT) % PERIOD;
+        c->phase = (int)(k < 0 ? k + PERIOD : k);
+    }
+#endif
     push(c, &c->y, mean);
     if (bad) {
         schedule_reset(c);   /* the weights follow at the next solve (mpc_decide) */
