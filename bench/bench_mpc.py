@@ -458,11 +458,11 @@ def main(argv=None) -> int:
             "status_counts": status_counts(long_run)}
 
     times = timing(mpc)
-    # ControllerC on the clean-sensor phase-segmented surrogate (its tables compiled in), replaying
-    # the torque of that run with the Python Controller (the same commands)
+    # ControllerC on the phase-segmented surrogate of `mpc` (its tables compiled in), replaying the
+    # torque of that run with the Python Controller at the same (default) settings: the same commands
     from fmus.controllerc.build import build_controller_c
-    seg_fmu = build_controller_c(seg["clean sensor"], out / "ControllerC_segmented")
-    seg_walls, _ = c_step_times(runs["MPC, no sensor noise, tuned for it, phase-segmented surrogate"][0], fmu=seg_fmu)
+    seg_fmu = build_controller_c(seg["noisy sensor"], out / "ControllerC_segmented")
+    seg_walls, _ = c_step_times(runs["MPC, phase-segmented surrogate"][0], fmu=seg_fmu)
     times["ControllerC_segmented_fmi2DoStep"] = {
         **stats(np.concatenate(seg_walls)), "per_replay": [stats(w) for w in seg_walls],
         "fastest_replay_per_step": stats(np.min(np.vstack(seg_walls), axis=0)), "fmu_MB": seg_fmu.stat().st_size / 1e6}
@@ -513,7 +513,7 @@ def main(argv=None) -> int:
               + ", ".join(f"{x:.4f}" for x in long["M1_std_per_cycle_Nm"]) + f"; status counts {long['status_counts']}"]
     cs = times["ControllerC_segmented_fmi2DoStep"]
     lines += ["", timing_line(times),
-              f"ControllerC on the phase-segmented surrogate (clean sensor; {cs['fmu_MB']:.1f} MB FMU): fmi2DoStep "
+              f"ControllerC on the phase-segmented surrogate of `mpc` ({cs['fmu_MB']:.1f} MB FMU): fmi2DoStep "
               f"median {cs['median_us']:.1f} us, p99 {cs['p99_us']:.1f} us over {len(cs['per_replay'])} replays "
               f"(each: p99 " + " / ".join(f"{r['p99_us']:.1f}" for r in cs["per_replay"])
               + f" us; each step's fastest replay: p99 {cs['fastest_replay_per_step']['p99_us']:.1f} us)",

@@ -358,7 +358,7 @@ class SurrogateMPC:
 
     def _phase_data(self) -> None:
         """Per phase p, what the QP of a phase-segmented surrogate needs, folded as far as
-        the phase allows (a step then costs no more than a time-invariant one): with
+        the phase allows (fewer multiply-adds per step than the time-invariant QP): with
         v_{k+1} = A0 dw + b0 du_k (A0 = Xi_A(s_p) project, b0 = Xi_B(s_p), dw the state's
         difference window, du_k = u_k - u_{k-P}) and Gs = G_p M (scaled as the QP's variables):
         gs = Gs, gtg = Gs'Gs; Gs'F_p v_{k+1} = wx dw + gb du_k; the soft rows of F_p v_{k+1}
@@ -428,14 +428,15 @@ class SurrogateMPC:
         ns, nd = len(self.soft_rows), self.model.extras["project"].shape[1]
         shapes = {"gs": (N, nm), "gtg": (nm, nm), "wx": (nm, nd), "wsoft": (ns, nd), "wy": (nd, 1), "gb": (nm, 1),
                   "fb": (ns, 1), "cb": (1, 1)}
-        v = {name: ca.MX.sym(name, *shape) for name, shape in shapes.items()}
+        assert list(shapes) == list(self.phase_data)       # the order phase_inputs passes them in
+        sym = {name: ca.MX.sym(name, *shape) for name, shape in shapes.items()}
         dw, du = x[:nd], u_prev - x[w.input_index(w.period)]
         newest_y = w.q * w.ny + w.p * w.nu                 # y_{k-lag} at newest_y + lag
         y_period = x[[newest_y + w.period - 2 - j for j in range(N)]]   # y_{k+2+j-P}
-        Gt_e0 = ca.mtimes(v["gs"].T, y_period - (r - d)) + ca.mtimes(v["wx"], dw) + v["gb"] * du
-        ys = y_period[self.soft_rows.tolist()] + ca.mtimes(v["wsoft"], dw) + v["fb"] * du + d
-        y_next = x[newest_y + w.period - 1] + ca.dot(v["wy"], dw) + v["cb"] * du      # y_{k+1}
-        return Gt_e0, ys, v["gtg"], v["gs"][self.soft_rows.tolist(), :], y_next, list(v.items())
+        Gt_e0 = ca.mtimes(sym["gs"].T, y_period - (r - d)) + ca.mtimes(sym["wx"], dw) + sym["gb"] * du
+        ys = y_period[self.soft_rows.tolist()] + ca.mtimes(sym["wsoft"], dw) + sym["fb"] * du + d
+        y_next = x[newest_y + w.period - 1] + ca.dot(sym["wy"], dw) + sym["cb"] * du      # y_{k+1}
+        return Gt_e0, ys, sym["gtg"], sym["gs"][self.soft_rows.tolist(), :], y_next, list(sym.items())
 
     # -- the QP as one casadi Function (also what is code-generated for the PLC) --------
     def _build(self, Phi):

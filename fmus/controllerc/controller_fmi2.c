@@ -108,6 +108,24 @@ static void set_defaults(Instance *c) {
     for (i = 0; i < N_VR; i++) { c->real[i] = DEFAULT_REAL[i]; c->integer[i] = DEFAULT_INTEGER[i]; }
 }
 
+#if PHASED
+/* The per-phase tables (megabytes) are paged in lazily: a first access in doStep costs a page
+   fault. Read one value per page of each at instantiation, so that doStep never waits for one
+   (a real-time target would also lock them in memory). */
+static void prefault_tables(void) {
+    static const struct { const double *data; size_t n; } tables[] = {
+        {PHASE_GS, sizeof PHASE_GS / sizeof(double)}, {PHASE_GTG, sizeof PHASE_GTG / sizeof(double)},
+        {PHASE_WX, sizeof PHASE_WX / sizeof(double)}, {PHASE_WSOFT, sizeof PHASE_WSOFT / sizeof(double)},
+        {PHASE_WY, sizeof PHASE_WY / sizeof(double)}, {PHASE_GB, sizeof PHASE_GB / sizeof(double)},
+        {PHASE_FB, sizeof PHASE_FB / sizeof(double)}, {PHASE_CB, sizeof PHASE_CB / sizeof(double)}};
+    volatile double sink = 0.0;
+    size_t i, k;
+    for (i = 0; i < sizeof tables / sizeof tables[0]; i++)
+        for (k = 0; k < tables[i].n; k += 512) sink += tables[i].data[k];
+    (void)sink;
+}
+#endif
+
 fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String resources,
                               const fmi2CallbackFunctions *cb, fmi2Boolean visible, fmi2Boolean logging) {
     Instance *c;
@@ -139,6 +157,9 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
         return NULL;
     }
     set_defaults(c);
+#if PHASED
+    prefault_tables();
+#endif
     c->mode = MODE_INSTANTIATED;
     return c;
 }
