@@ -79,10 +79,12 @@ CLEAN_TUNED = ('"Task.M1_noise_std" = 0.0\n"Controller.r_move" = 1e-6\n"Controll
 
 # the phase-segmented surrogates (docs/models/sysid.md), both from 600 s of `sysid` with its
 # 0.05 N*m sensor: for that sensor rank 50 (the past-input directions, as the default model)
-# and 24 segments; for a clean sensor rank 62, 24 segments, learning faster (r_period 6e-5)
+# and 24 segments; for a clean sensor rank 62, 24 segments, learning faster (r_period 3e-5,
+# which the time-invariant model does not survive) over a 0.3 s horizon (docs/models/mpc.md)
 SEGMENTED = {"noisy sensor": (50, 24), "clean sensor": (62, 24)}
 SYSID_LONG = 600.0      # s, 100 task periods: enough transitions per phase segment
-CLEAN_SEGMENTED = CLEAN_TUNED.replace('"Controller.r_period" = 1e-4', '"Controller.r_period" = 6e-5')
+CLEAN_SEGMENTED = CLEAN_TUNED.replace('"Controller.r_period" = 1e-4', '"Controller.r_period" = 3e-5') \
+    + '"Controller.horizon" = 0.3\n'
 
 
 # the controlled runs, in the report's order (the first is `mpc`)

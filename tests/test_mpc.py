@@ -628,3 +628,26 @@ def test_both_controller_fmus_run_a_phase_segmented_surrogate_alike(project_fmus
         assert statuses.count(0) > 1000 and set(statuses) <= {0, 1}, name
         diff = np.max(np.abs(np.array([o["F_cmd"] for o in outs]) - np.array(F_ref)))
         assert diff < (1e-9 if name == "Controller" else 1e-6), (name, diff)
+
+
+def test_clean_sensor_mpc_on_a_phase_segmented_surrogate_reaches_the_oracle_region(project_fmus, tmp_path):
+    """The headline of the segmented surrogate (bench_mpc.py): identified from 600 s of
+    `sysid` (its 0.05 N*m sensor; rank 62, 24 segments), the Python Controller in `mpc`
+    with a clean sensor, tuned for it (r_move 1e-6, r_period 3e-5, no settling,
+    disturbance_gain 1, horizon 0.3 s). Measured: M1 std over 12-60 s 0.0021 N*m (the
+    oracle's 0.0015: 1.40x), the last cycle 0.0015. Asserted: below 0.0025 and 0.0018,
+    margins for round-off between machines (the run is deterministic); the default
+    time-invariant surrogate gives 0.0039 (and diverges at r_period 3e-5)."""
+    import sys
+    sys.path.insert(0, str(ROOT / "bench"))
+    import bench_mpc as b
+    from models.sysid import IOData
+    res = b.sysid_run(tmp_path, "sysid_long", b.SYSID_LONG, b.NOISE_STD)
+    data = IOData(res["Cobot.F_demand"], res["Task.M1_meas"], 0.001, ["Cobot.F_demand"], ["Task.M1_meas"],
+                  "sysid_long", float(res["time"][0])).resampled(0.01)
+    path = HAVOKc(q=50, p=50, period=600, rank=62, segments=24).fit(data).model.save(tmp_path / "segmented.npz")
+    _, r = b.run(b.mpc_scenario(tmp_path, "clean_segmented", fmu="Controller",
+                                parameters=b.CLEAN_SEGMENTED + f'"Controller.model_file" = "{path}"\n'))
+    std, cycles = b.m1_std(r), b.m1_std_per_cycle(r)
+    assert set(np.unique(r["Controller.status"])) <= {0, 1}
+    assert std < 0.0025 and cycles[-1] < 0.0018, (std, cycles)
