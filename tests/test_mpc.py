@@ -635,7 +635,7 @@ def test_clean_sensor_mpc_on_a_phase_segmented_surrogate_reaches_the_oracle_regi
     `sysid` (its 0.05 N*m sensor; rank 62, 24 segments), the Python Controller in `mpc`
     with a clean sensor, tuned for it (r_move 1e-6, r_period 3e-5, no settling,
     disturbance_gain 1, horizon 0.3 s). Measured: M1 std over 12-60 s 0.0021 N*m (the
-    oracle's 0.0015: 1.40x), the last cycle 0.0015. Asserted: below 0.0025 and 0.0018,
+    oracle's 0.0015: 1.39x), the last cycle 0.0015. Asserted: below 0.0025 and 0.0018,
     margins for round-off between machines (the run is deterministic); the default
     time-invariant surrogate gives 0.0039 (and diverges at r_period 3e-5)."""
     import sys
