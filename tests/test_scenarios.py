@@ -117,3 +117,15 @@ def test_string_parameter_loads_a_recorded_profile(project_fmus, tmp_path):
     # triangle: demand = 40 N * (t / 3 s) while rising
     k = np.searchsorted(r["time"], 1.5)
     assert r["Cobot.F_demand"][k] == pytest.approx(40.0 * 1.5 / 3.0, rel=1e-2)
+
+
+def test_sysid_long_is_sysid_for_longer():
+    """The 600 s identification run (for phase-segmented surrogates) must stay the `sysid`
+    experiment: everything but its name, description and stop time is the same."""
+    import tomllib
+    short, long = (tomllib.loads((ROOT / "cosim" / "scenarios" / f"{n}.toml").read_text()) for n in ("sysid", "sysid_long"))
+    assert long["scenario"]["stop"] == 600.0
+    for doc in (short, long):
+        for key in ("name", "description", "stop"):
+            doc["scenario"].pop(key)
+    assert short == long
