@@ -172,12 +172,17 @@ def sysid_run(out: Path, name: str, stop: float, noise: float, excitation_seed: 
     return run(path)[1]
 
 
+def sysid_data(result, output: str = "Task.M1_meas"):
+    """Support force demand -> `output` of a `sysid` run, as block means at the controller's sample."""
+    from models.sysid import IOData
+    return IOData(result["Cobot.F_demand"], result[output], float(result["time"][1] - result["time"][0]),
+                  ["Cobot.F_demand"], [output], "sysid run", float(result["time"][0])).resampled(SAMPLE)
+
+
 def segmented_models(out: Path) -> dict[str, Path]:
     """The phase-segmented surrogates of SEGMENTED, identified from SYSID_LONG s of `sysid`."""
-    from models.sysid import HAVOKc, IOData
-    res = sysid_run(out, "sysid_long", SYSID_LONG, NOISE_STD)
-    data = IOData(res["Cobot.F_demand"], res["Task.M1_meas"], 0.001, ["Cobot.F_demand"], ["Task.M1_meas"],
-                  "sysid_long", float(res["time"][0])).resampled(SAMPLE)
+    from models.sysid import HAVOKc
+    data = sysid_data(sysid_run(out, "sysid_long", SYSID_LONG, NOISE_STD))
     return {name: HAVOKc(q=50, p=50, period=round(TASK_PERIOD / SAMPLE), rank=rank, segments=K).fit(data).model
             .save(out / f"segmented_{rank}_{K}.npz") for name, (rank, K) in SEGMENTED.items()}
 
@@ -332,16 +337,20 @@ def plot(path: Path, runs: dict) -> None:
     save_figure(fig, path)
 
 
+def replay_stats(walls: list[np.ndarray]) -> dict:
+    """The pooled figures over all replays, each replay's (the spread), and each step's fastest
+    replay: every replay solves the same QPs (the FMU is deterministic), so that is the
+    solver's own cost, and what the others take on top of it is the machine's jitter."""
+    return {**stats(np.concatenate(walls)), "per_replay": [stats(w) for w in walls],
+            "fastest_replay_per_step": stats(np.min(np.vstack(walls), axis=0))}
+
+
 def timing(mpc_result) -> dict:
     model = load_model(MODEL)
     t_py = python_solve_times()
     t_py_step = python_step_times(mpc_result)
     wall_c, internal_c = c_step_times(mpc_result)
-    # the pooled figures over all replays, and each replay's (the spread)
-    # every replay solves the same QPs (the FMU is deterministic): a step's fastest replay is
-    # the solver's own cost, what the others take on top of it is the machine's jitter
-    c_wall = {**stats(np.concatenate(wall_c)), "per_replay": [stats(w) for w in wall_c],
-              "fastest_replay_per_step": stats(np.min(np.vstack(wall_c), axis=0))}
+    c_wall = replay_stats(wall_c)
     c_internal = {**stats(np.concatenate(internal_c)), "per_replay": [stats(w) for w in internal_c]}
     return {"horizon_s": 0.5, "horizon_steps": 50, "n_moves": 10, "model_states": model.nx,
             "model_rank": model.meta.get("rank"), "model_period_samples": model.meta.get("period_samples"),
@@ -465,9 +474,7 @@ def main(argv=None) -> int:
     from fmus.controllerc.build import build_controller_c
     seg_fmu = build_controller_c(seg["noisy sensor"], out / "ControllerC_segmented")
     seg_walls, _ = c_step_times(runs["MPC, phase-segmented surrogate"][0], fmu=seg_fmu)
-    times["ControllerC_segmented_fmi2DoStep"] = {
-        **stats(np.concatenate(seg_walls)), "per_replay": [stats(w) for w in seg_walls],
-        "fastest_replay_per_step": stats(np.min(np.vstack(seg_walls), axis=0)), "fmu_MB": seg_fmu.stat().st_size / 1e6}
+    times["ControllerC_segmented_fmi2DoStep"] = {**replay_stats(seg_walls), "fmu_MB": seg_fmu.stat().st_size / 1e6}
     summary = {"window_s": [T_FROM, T_STOP], "reference_Nm": REF, "figures": figures, "robustness": robust,
                "long_run": long, "timing": times,
                "oracle": "the better of: iterative learning control on the full co-simulation (until an "

@@ -28,15 +28,11 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import numpy as np  # noqa: E402
 
-from bench_mpc import sysid_run  # noqa: E402
+from bench_mpc import sysid_data, sysid_run  # noqa: E402
 from models.sysid import HAVOKc, IOData  # noqa: E402
 
 DT, PERIOD = 0.01, 600
 RANKS, SEGMENTS, STEPS = (50, 62, 80), (0, 12, 24, 48), (10, 25, 50)
-
-
-def io(result, output: str) -> IOData:
-    return IOData(result["Cobot.F_demand"], result[output], 0.001, ["Cobot.F_demand"], [output]).resampled(DT)
 
 
 def relative_errors(model, val: IOData) -> list[float]:
@@ -54,11 +50,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cpus, Python {platform.python_version()}")
-    val = io(sysid_run(args.out, "validation", 60.0, 0.0, 2, 12), "Task.M1")
+    val = sysid_data(sysid_run(args.out, "validation", 60.0, 0.0, 2, 12), "Task.M1")
     lines = ["| training data | rank | segments | " + " | ".join(f"{s * DT:g} s ahead" for s in STEPS) + " |",
              "|---|---|---|" + "---|" * len(STEPS)]
     for label, noise in (("600 s, no sensor noise", 0.0), ("600 s, 0.05 N·m sensor", 0.05)):
-        train = io(sysid_run(args.out, f"training_{noise:g}", 600.0, noise, 1, 11), "Task.M1_meas")
+        train = sysid_data(sysid_run(args.out, f"training_{noise:g}", 600.0, noise, 1, 11))
         for rank in RANKS:
             for K in SEGMENTS:
                 model = HAVOKc(q=50, p=50, period=PERIOD, rank=rank, segments=K).fit(train).model

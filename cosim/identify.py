@@ -44,12 +44,8 @@ def build_identifier(args, data):
     if args.segments and args.method != "havokc":
         raise CliError(f"--segments: only for --method havokc, not {args.method}")
     if args.method == "havokc":
-        if args.segments < 0:
-            raise CliError(f"--segments must be >= 0, got {args.segments}")
         if args.segments and not P:
             raise CliError(f"--segments {args.segments}: phase segments need the task period (--period)")
-        if args.segments > P:
-            raise CliError(f"--segments {args.segments}: at most one per sample of the period ({P})")
         return HAVOKc(q=q, p=p, period=P, rank=args.rank, segments=args.segments)
     if args.method == "arx":
         return ARX(na=q, nb=p + 1, period=P)

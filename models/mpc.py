@@ -607,11 +607,11 @@ class SurrogateMPC:
         torque (NaN after a step without a solution)."""
         if self.phased and phase is None:
             raise ValueError("a phase-segmented surrogate needs the phase of the newest sample")
-        extra = self.phase_inputs(phase) if self.phased else ()
         if x is None:
             return self._ramp_down(MpcStatus.WARMING_UP)
         if not (math.isfinite(r) and math.isfinite(d) and np.all(np.isfinite(x))):
             return self._ramp_down(MpcStatus.INPUT_NOT_FINITE)
+        extra = self.phase_inputs(phase) if self.phased else ()
         t0 = time.perf_counter()
         # casadi prints the whole QP to sys.stderr when a solve fails; a failed attempt is
         # expected (the next one usually solves) and the status says when all failed
@@ -784,7 +784,6 @@ class SampledMPC:
     ramps to zero (status INPUT_NOT_FINITE)."""
 
     def __init__(self, model: WindowModel, settings: MpcSettings = MpcSettings(), t0: float = 0.0):
-        self.model = model
         self.mpc = SurrogateMPC(model, settings)
         self.history = WindowHistory(model, settings.memory_smoothing)
         self.schedule = LearningSchedule(model.window.period, settings.settle_ratio)
@@ -826,7 +825,7 @@ class SampledMPC:
         else:
             self.mpc.set_settled(self.schedule.update(mean - r))
             d = self.disturbance.update(mean, self.mpc.y_next)
-            u = self.mpc.step(x, r, d, self.model.phase_at(t) if self.mpc.phased else None)
+            u = self.mpc.step(x, r, d, self.mpc.model.phase_at(t) if self.mpc.phased else None)
         self.history.push_command(u)
         self.command = u
         return u

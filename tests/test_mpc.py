@@ -641,10 +641,7 @@ def test_clean_sensor_mpc_on_a_phase_segmented_surrogate_reaches_the_oracle_regi
     import sys
     sys.path.insert(0, str(ROOT / "bench"))
     import bench_mpc as b
-    from models.sysid import IOData
-    res = b.sysid_run(tmp_path, "sysid_long", b.SYSID_LONG, b.NOISE_STD)
-    data = IOData(res["Cobot.F_demand"], res["Task.M1_meas"], 0.001, ["Cobot.F_demand"], ["Task.M1_meas"],
-                  "sysid_long", float(res["time"][0])).resampled(0.01)
+    data = b.sysid_data(b.sysid_run(tmp_path, "sysid_long", b.SYSID_LONG, b.NOISE_STD))
     path = HAVOKc(q=50, p=50, period=600, rank=62, segments=24).fit(data).model.save(tmp_path / "segmented.npz")
     _, r = b.run(b.mpc_scenario(tmp_path, "clean_segmented", fmu="Controller",
                                 parameters=b.CLEAN_SEGMENTED + f'"Controller.model_file" = "{path}"\n'))

@@ -78,8 +78,13 @@ def phase_tables(mpc) -> list[str]:
         return ["#define PHASED 0"]
     m = mpc.model
     flat = lambda arrays: [repr(float(v)) for a in arrays for v in np.asarray(a).ravel(order="F")]
+    names = [f"PHASE_{name.upper()}" for name in mpc.phase_data]
     return ["#define PHASED 1", f"#define PHASE_ORIGIN {float(m.meta['phase_origin_s'])!r}",
-            *(_c_array(f"PHASE_{name.upper()}", "double", flat(table)) for name, table in mpc.phase_data.items())]
+            *(_c_array(n, "double", flat(table)) for n, table in zip(names, mpc.phase_data.values())),
+            f"#define N_PHASE_TABLES {len(names)}",
+            # in the order of the step Function's inputs from 8 on, and each table's row per phase
+            f"static const double *const PHASE_TABLE[] = {{{', '.join(names)}}};",
+            _c_array("PHASE_ROW", "size_t", [str(t[0].size) for t in mpc.phase_data.values()])]
 
 
 def model_description(guid: str) -> bytes:

@@ -113,15 +113,10 @@ static void set_defaults(Instance *c) {
    fault. Read one value per page of each at instantiation, so that doStep never waits for one
    (a real-time target would also lock them in memory). */
 static void prefault_tables(void) {
-    static const struct { const double *data; size_t n; } tables[] = {
-        {PHASE_GS, sizeof PHASE_GS / sizeof(double)}, {PHASE_GTG, sizeof PHASE_GTG / sizeof(double)},
-        {PHASE_WX, sizeof PHASE_WX / sizeof(double)}, {PHASE_WSOFT, sizeof PHASE_WSOFT / sizeof(double)},
-        {PHASE_WY, sizeof PHASE_WY / sizeof(double)}, {PHASE_GB, sizeof PHASE_GB / sizeof(double)},
-        {PHASE_FB, sizeof PHASE_FB / sizeof(double)}, {PHASE_CB, sizeof PHASE_CB / sizeof(double)}};
     volatile double sink = 0.0;
     size_t i, k;
-    for (i = 0; i < sizeof tables / sizeof tables[0]; i++)
-        for (k = 0; k < tables[i].n; k += 512) sink += tables[i].data[k];
+    for (i = 0; i < N_PHASE_TABLES; i++)
+        for (k = 0; k < PHASE_ROW[i] * PERIOD; k += 512) sink += PHASE_TABLE[i][k];
     (void)sink;
 }
 #endif
@@ -477,16 +472,8 @@ static double mpc_decide(Instance *c, double r) {
     c->res[4] = c->active_out; c->res[5] = &c->y_pred;   /* the estimate above has used it */
     c->arg[6] = c->lam_start; c->arg[7] = &c->dist;
 #if PHASED
-    /* the phase's prediction (models/mpc.py SurrogateMPC.phase_inputs, in that order): a row
-       of each compiled-in table, as long as the Function's input */
-    {
-        static const double *const tables[] = {PHASE_GS, PHASE_GTG, PHASE_WX, PHASE_WSOFT, PHASE_WY, PHASE_GB,
-                                               PHASE_FB, PHASE_CB};
-        for (j = 0; j < 8; j++) {
-            const casadi_int *sp = mpc_step_sparsity_in(8 + j);   /* dense: rows, columns, ... */
-            c->arg[8 + j] = tables[j] + (size_t)c->phase * (size_t)(sp[0] * sp[1]);
-        }
-    }
+    /* the phase's prediction (models/mpc.py SurrogateMPC.phase_inputs): its row of each table */
+    for (j = 0; j < N_PHASE_TABLES; j++) c->arg[8 + j] = PHASE_TABLE[j] + (size_t)c->phase * PHASE_ROW[j];
 #endif
     t0 = wall_seconds();
     /* the solves of models/mpc.py SOLVE_ATTEMPTS until one succeeds, in attempt_order(first),

@@ -46,6 +46,11 @@ from .embedding import (assemble_periodic, offsets, output_selector, periodic_di
 from .model import Window, WindowModel
 
 
+def phase_segment(k, segments: int, period: int) -> np.ndarray:
+    """Phase segment s_k = floor(K (k mod P) / P) of the transition from sample k."""
+    return (np.asarray(k) % period) * segments // period
+
+
 class HavokcModel(WindowModel):
     """HAVOKc model: physical-window state-space (A B C D) plus its reduced form."""
 
@@ -92,8 +97,7 @@ class HavokcModel(WindowModel):
 
     def segment_of(self, k) -> np.ndarray:
         """Phase segment of the transition from sample k (counted from phase 0)."""
-        P = self.window.period
-        return (np.asarray(k) % P) * self.segments // P
+        return phase_segment(k, self.segments, self.window.period)
 
     def _advance(self, V: np.ndarray, du: np.ndarray, ks: np.ndarray) -> np.ndarray:
         """v_{k+1} for the columns of V = v_k at samples ks, du = du_k (len(ks) x nu)."""
@@ -224,8 +228,8 @@ class HAVOKc:
 
     def _fit_segments(self, V, Z, ks, r, su, data) -> dict:
         """Xi per phase segment: least squares on the transitions starting in the segment."""
-        K, P = self.segments, self.period
-        seg = (ks % P) * K // P
+        K = self.segments
+        seg = phase_segment(ks, K, self.period)
         XA, XB = [], []
         for s in range(K):
             sel = np.nonzero(seg == s)[0]
