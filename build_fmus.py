@@ -16,8 +16,8 @@ from different sources never mix. Each adapter first puts its own FMU's copy
 on the package's search path (fmus/package_init.py): the copy first loaded
 may belong to an FMU the host has deleted since.
 
-The controllers need a surrogate model: after the plant FMUs, the `sysid`
-scenario is run with them and HAVOKc identifies the default model
+The controllers need a surrogate model: after the plant FMUs, the `sysid_long`
+scenario (600 s) is run with them and HAVOKc identifies the default model
 (build/models/mpc_model.npz), which the Controller FMU bundles and the
 C-source ControllerC compiles in.
 
@@ -52,13 +52,14 @@ PYTHON_FMUS = {
 NEEDS_MODEL = {"Controller", "ControllerC"}
 C_FMUS = {"ControllerC"}       # built from C sources (fmus/controllerc/)
 MODEL_DIR = ROOT / "build" / "models"
-# the default surrogate: HAVOKc with the task period, from the sysid experiment, at rank 50:
-# the past-input directions only. The rank rule adds 16 output-window directions (rank 66)
-# which fit the sensor noise: that model predicts white noise on the recent outputs with
-# gain 1.8-2.8 over the first 5 samples, rank 50 with 0.34-0.37, the Markov parameters
-# equal within 3 %; the MPC feeds back less noise (docs/models/mpc.md, "Surrogate and state")
+# the default surrogate: HAVOKc with the task period and 24 phase segments (the arm's posture
+# changes the plant's response over the task: a time-invariant fit predicts 0.5 s ahead with
+# 14 % error, this one with 2 %, bench/bench_phase_segments.py), rank 62, from the 600 s
+# identification experiment `sysid_long` (enough transitions per segment). docs/models/sysid.md
+MODEL_SCENARIO = "sysid_long"
+MODEL_DATA = MODEL_DIR / MODEL_SCENARIO / "results.csv"   # its run (tests and benches replay its torque)
 MODEL_IDENTIFY = ["--input", "Cobot.F_demand", "--output", "Task.M1_meas", "--method", "havokc", "--dt", "0.01",
-                  "--delays", "50", "--period", "6", "--rank", "50"]
+                  "--delays", "50", "--period", "6", "--rank", "62", "--segments", "24"]
 
 
 def stage_project(tmp: Path, models: Path = ROOT / "models") -> list[Path]:
@@ -116,21 +117,22 @@ def build_python_fmu(script: Path, out: Path, project_files: list[Path]) -> Path
 
 
 def identify_default_model(fmu_dir: Path) -> Path:
-    """The controllers' surrogate: identified from a run of `sysid` on the FMUs of fmu_dir.
+    """The controllers' surrogate: identified from a run of MODEL_SCENARIO on the FMUs of fmu_dir.
     The run is reused if it is newer than every FMU it was made with, the model if it is
     too and was identified with the current MODEL_IDENTIFY (recorded next to it)."""
     import json
     import subprocess
     MODEL_DIR.mkdir(parents=True, exist_ok=True)
     model, stamp = MODEL_DIR / "mpc_model.npz", MODEL_DIR / "mpc_model.identify.json"
-    results = MODEL_DIR / "sysid"
+    results = MODEL_DATA.parent
     slots = ["Arm", "Muscles", "Cobot", "Task", "Excitation"]
     inputs = [fmu_dir / f"{s}.fmu" for s in slots]
 
     def newer_than_inputs(path: Path) -> bool:
         return path.exists() and all(f.exists() and f.stat().st_mtime < path.stat().st_mtime for f in inputs)
 
-    same_args = stamp.exists() and json.loads(stamp.read_text()) == MODEL_IDENTIFY
+    recipe = [MODEL_SCENARIO, *MODEL_IDENTIFY]
+    same_args = stamp.exists() and json.loads(stamp.read_text()) == recipe
     if newer_than_inputs(model) and same_args:
         print(f"reusing {model.relative_to(ROOT)} (newer than the FMUs it was identified with)")
         return model
@@ -145,13 +147,13 @@ def identify_default_model(fmu_dir: Path) -> Path:
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     subprocess.run(run + ["identify", str(results / "results.csv"), *MODEL_IDENTIFY, "--out", str(model),
                           "--force"], check=True, cwd=ROOT, env=env)
-    stamp.write_text(json.dumps(MODEL_IDENTIFY))
+    stamp.write_text(json.dumps(recipe))
     return model
 
 
 def _sysid_with_fmus(fmu_dir: Path, slots: list[str]) -> str:
-    """The sysid scenario file with every slot pointing at fmu_dir."""
-    text = (ROOT / "cosim" / "scenarios" / "sysid.toml").read_text()
+    """The MODEL_SCENARIO file with every slot pointing at fmu_dir."""
+    text = (ROOT / "cosim" / "scenarios" / f"{MODEL_SCENARIO}.toml").read_text()
     text = text.replace('system = "../systems/teststand.toml"', f'system = "{ROOT / "cosim" / "systems" / "teststand.toml"}"')
     text = text.replace('Excitation = { fmu = "../../build/fmus/Excitation.fmu", step = 0.002 }',
                         "\n".join(f'{s} = {{ fmu = "{fmu_dir / (s + ".fmu")}"{", step = 0.002" if s == "Excitation" else ""} }}'

@@ -3,35 +3,35 @@
 
 1. Standard deviation of the shoulder torque M1 over whole task cycles from 12 s
    to 60 s for: unsupported (cobot off), profile playback (`free`), the MPC
-   (`mpc`), and an oracle: the best support under the same force limits with
-   perfect knowledge of the true plant. Two candidates, the oracle is the better:
+   (`mpc`: a clean sensor, the default phase-segmented surrogate), and an oracle:
+   the best support under the same force limits with perfect knowledge of the
+   true plant. Two candidates, the oracle is the better:
    - iterative learning control on the full co-simulation (start: F =
      clip((M1_unsupported - r)/a, 0, F_cap), led by the cobot's delay + lag;
      then F += (M1 - r)/a per iteration, played back through the cobot in
      follow mode, until an iteration improves the M1 std by less than 2 %, at
      most 40 iterations): the best open-loop force profile it finds;
-   - the MPC tuned for a clean sensor once it has learnt the plant along the
-     task: cycles 132-180 s of a 180 s run without sensor noise, i.e. the
-     window's cycles 20 task cycles later (the task repeats every cycle).
-     Its feedback gets below what an open-loop profile does (a replay of its
-     last cycle's force started the ILC at 0.035 N*m, which converged to 0.0023).
-   The MPC also runs without sensor noise (the oracle uses no sensor), and the
-   std per task cycle shows how the repetitive MPC converges from its start. Over
-   the last four cycles (36-60 s) the residual is split into what repeats every
-   cycle and the rest, and into frequency bands: where what is left lies. And a
-   lower bound: the best a controller could do that knows the plant exactly but
-   the task's torque only through the sensor (cosim.metrics.periodic_learning_bound).
-2. The MPC with +0.5 kg payload, muscles 20 % weaker than the task controller
-   assumes, and 4x the sensor noise: stable, within limits, the same figures;
-   and a 180 s run (30 task cycles): the M1 std of every cycle.
-   Also the Python Controller on a phase-segmented surrogate (HAVOKc --segments,
-   from 600 s of `sysid`), with the sensor of `mpc` and with a clean sensor, and the
-   solve time of a ControllerC built from the latter.
-3. Solve time per controller step, median and 99th percentile: the Python
-   controller (SurrogateMPC.step; and SampledMPC.step at its sample instants, the
-   whole work of a sample) and ControllerC's fmi2DoStep at its sample instants
-   (ctypes call timed around the FMU, and the FMU's own solve_time; three replays,
-   pooled and each).
+   - `mpc` once it has learnt the plant along the task: cycles 132-180 s of a
+     180 s run, i.e. the window's cycles 20 task cycles later (the task repeats
+     every cycle). Its feedback gets below what an open-loop profile does.
+   Also the MPC on a time-invariant surrogate (what the phase segments give) and
+   `mpc_noisy` (the 0.05 N*m sensor of the identification experiment, the default
+   noise tuning). The std per task cycle shows how the repetitive MPC converges
+   from its start. Over the last four cycles (36-60 s) the residual is split into
+   what repeats every cycle and the rest, and into frequency bands: where what is
+   left lies. And a lower bound for `mpc_noisy`'s sensor: the best a controller
+   could do that knows the plant exactly but the task's torque only through that
+   sensor (cosim.metrics.periodic_learning_bound).
+2. `mpc` with +0.5 kg payload, muscles 20 % weaker than the task controller
+   assumes, and sensor noise (0.05 and 0.2 N*m; 0.2 also at `mpc_noisy`'s
+   tuning): stable, within limits, the same figures; and the 180 s run
+   (30 task cycles): the M1 std of every cycle.
+3. Solve time per controller step at `mpc`'s settings, median and 99th
+   percentile, replaying the torque of the `mpc` run (the run's own QPs): the
+   Python controller (SurrogateMPC.step, and SampledMPC.step at its sample
+   instants, the whole work of a sample) and ControllerC's fmi2DoStep at its
+   sample instants (ctypes call timed around the FMU, and the FMU's own
+   solve_time; three replays, pooled and each).
 
 Writes results/mpc_report/{summary.json, report.md, comparison.png}.
 
@@ -63,42 +63,43 @@ SYSTEM = ROOT / "cosim" / "systems" / "teststand.toml"
 FMUS = ROOT / "build" / "fmus"
 MODEL = ROOT / "build" / "models" / "mpc_model.npz"
 T_FROM, T_STOP, A_CONTACT, F_CAP = 12.0, 60.0, 0.2, 150.0
-REF = -4.859            # as in cosim/scenarios/mpc.toml
 LEAD = 0.008 + 1 / (2 * np.pi * 8.0)   # the cobot's transport delay + lag time constant
 SAMPLE = 0.01           # s, the controller's sample period: F_cmd changes at most once per sample
 LONG_STOP = 180.0       # s, the long run (30 task cycles)
 TASK_PERIOD = 6.0       # s, one task cycle
 RESIDUAL_BANDS = [f"{lo:g}-{hi:g} Hz" for lo, hi in RESIDUAL_BANDS_HZ]   # the keys of residual_split
 STEADY_CYCLES = 4       # the window's last task cycles (36-60 s): what is left once the MPC has learnt
-NOISE_STD = 0.05        # N*m, the sensor of `mpc`
-NOISE = f'"Task.M1_noise_std" = {NOISE_STD}\n"Task.seed" = 21\n'
-# the clean-sensor tuning: almost no move penalty, a light period term, no settling (no
-# noise to average), the disturbance estimate (docs/models/mpc.md)
-CLEAN_TUNED = ('"Task.M1_noise_std" = 0.0\n"Controller.r_move" = 1e-6\n"Controller.r_period" = 1e-4\n'
-               '"Controller.settle_ratio" = 0\n"Controller.disturbance_gain" = 1.0\n')
-
-# the phase-segmented surrogates (docs/models/sysid.md), both from 600 s of `sysid` with its
-# 0.05 N*m sensor: for that sensor rank 50 (the past-input directions, as the default model)
-# and 24 segments; for a clean sensor rank 62, 24 segments, learning faster (r_period 3e-5,
-# which the time-invariant model does not survive) over a 0.3 s horizon (docs/models/mpc.md)
-SEGMENTED = {"noisy sensor": (50, 24), "clean sensor": (62, 24)}
-SYSID_LONG = 600.0      # s, 100 task periods: enough transitions per phase segment
-CLEAN_SEGMENTED = CLEAN_TUNED.replace('"Controller.r_period" = 1e-4', '"Controller.r_period" = 3e-5') \
-    + '"Controller.horizon" = 0.3\n'
+NOISE_STD = 0.05        # N*m, the sensor of `mpc_noisy` (that of the identification experiment)
+LTI_RANK = 50           # the time-invariant comparison surrogate: rank 50 from the 60 s `sysid`
+                        # (the default surrogate before the phase-segmented one)
 
 
+def shipped_parameters(name: str) -> dict:
+    """The [parameters] of the shipped scenario cosim/scenarios/<name>.toml."""
+    import tomllib
+    return tomllib.loads((ROOT / "cosim" / "scenarios" / f"{name}.toml").read_text())["parameters"]
+
+
+NOMINAL = shipped_parameters("mpc")        # a clean sensor, the MPC tuned for it
+NOISY = shipped_parameters("mpc_noisy")    # the 0.05 N*m sensor, the Controller's default (noise) tuning
+REF = NOMINAL["Controller.M1_ref"]         # N*m
+# the Controller's parameters of `mpc` other than M1_ref: its tuning, as MpcSettings fields
+TUNING = {k.split(".", 1)[1]: v for k, v in NOMINAL.items() if k.startswith("Controller.") and k != "Controller.M1_ref"}
+# the clean-sensor tuning on the time-invariant surrogate: the period term 1e-4 (at `mpc`'s 3e-5
+# it diverges) over 0.5 s (docs/models/mpc.md)
+LTI_CLEAN = {"Controller.r_period": 1e-4, "Controller.horizon": 0.5}
 # the controlled runs, in the report's order (the first is `mpc`)
-CONTROLLED = ("MPC", "MPC, no sensor noise", "MPC, no sensor noise, tuned for it", "MPC, phase-segmented surrogate",
-              "MPC, no sensor noise, tuned for it, phase-segmented surrogate")
+CONTROLLED = ("MPC", "MPC, time-invariant surrogate", "MPC, 0.05 N*m sensor (mpc_noisy)")
 
 
 RECORD = ["Task.M1", "Task.M1_meas", "Task.phase", "Cobot.F_sup", "Cobot.F_demand", "Arm.x_hand", "Arm.z_hand",
           "Task.x_hand_ref", "Task.z_hand_ref"]
 
 
-def scenario(out: Path, name: str, extra_components: str = "", connections: str = "", parameters: str = "",
-             stop: float = T_STOP) -> Path:
+def scenario(out: Path, name: str, extra_components: str = "", connections: str = "",
+             parameters: dict | None = None, stop: float = T_STOP) -> Path:
     """A scenario file on the test-stand system, written next to the report (kept for reproduction)."""
+    parameters = "\n".join(f'"{k}" = {json.dumps(v)}' for k, v in (parameters or {}).items())
     record = RECORD + (["Controller.F_cmd", "Controller.status"] if "Controller" in extra_components else [])
     text = (f'[scenario]\nname = "{name}"\nsystem = "{SYSTEM}"\nstop = {stop}\nstep = 0.001\n'
             f"metrics_from = {T_FROM}\nrecord = {json.dumps(record)}\n"
@@ -167,8 +168,7 @@ def sysid_run(out: Path, name: str, stop: float, noise: float, excitation_seed: 
     par = {**sysid["parameters"], "Task.M1_noise_std": noise, "Excitation.seed": excitation_seed,
            "Task.seed": task_seed}
     path = scenario(out, name, f'Excitation = {{ fmu = "{FMUS / "Excitation.fmu"}", step = 0.002 }}',
-                    "\n".join(f'"{k}" = "{v}"' for k, v in sysid["connections"].items()),
-                    "\n".join(f'"{k}" = {v}' for k, v in par.items()), stop)
+                    "\n".join(f'"{k}" = "{v}"' for k, v in sysid["connections"].items()), par, stop)
     return run(path)[1]
 
 
@@ -179,12 +179,12 @@ def sysid_data(result, output: str = "Task.M1_meas"):
                   ["Cobot.F_demand"], [output], "sysid run", float(result["time"][0])).resampled(SAMPLE)
 
 
-def segmented_models(out: Path) -> dict[str, Path]:
-    """The phase-segmented surrogates of SEGMENTED, identified from SYSID_LONG s of `sysid`."""
+def time_invariant_model(out: Path) -> Path:
+    """The comparison surrogate: time-invariant HAVOKc at LTI_RANK from the 60 s `sysid`."""
     from models.sysid import HAVOKc
-    data = sysid_data(sysid_run(out, "sysid_long", SYSID_LONG, NOISE_STD))
-    return {name: HAVOKc(q=50, p=50, period=round(TASK_PERIOD / SAMPLE), rank=rank, segments=K).fit(data).model
-            .save(out / f"segmented_{rank}_{K}.npz") for name, (rank, K) in SEGMENTED.items()}
+    data = sysid_data(sysid_run(out, "sysid", T_STOP, NOISE_STD))
+    return HAVOKc(q=50, p=50, period=round(TASK_PERIOD / SAMPLE), rank=LTI_RANK).fit(data).model \
+        .save(out / f"time_invariant_{LTI_RANK}.npz")
 
 
 def status_counts(result) -> dict[str, int]:
@@ -199,12 +199,14 @@ def run(path: Path):
 
 
 MPC = ('Controller = {{ fmu = "{fmu}", step = 0.001 }}', '"Controller.M1_meas" = "Task.M1_meas"\n'
-       '"Cobot.F_cmd" = "Controller.F_cmd"', f'"Cobot.mode" = 1\n"Controller.M1_ref" = {REF}\n')
+       '"Cobot.F_cmd" = "Controller.F_cmd"')
 
 
-def mpc_scenario(out, name, fmu="ControllerC", parameters="", stop: float = T_STOP):
-    comp, con, par = MPC
-    return scenario(out, name, comp.format(fmu=FMUS / f"{fmu}.fmu"), con, par + parameters, stop)
+def mpc_scenario(out, name, fmu="ControllerC", overrides: dict | None = None, base: dict = NOMINAL,
+                 stop: float = T_STOP):
+    """`mpc` (base: its parameters; NOISY for `mpc_noisy`) with these parameter overrides."""
+    comp, con = MPC
+    return scenario(out, name, comp.format(fmu=FMUS / f"{fmu}.fmu"), con, {**base, **(overrides or {})}, stop)
 
 
 def oracle(out: Path, unsupported, max_iterations: int = 40, rel_tol: float = 0.02):
@@ -219,7 +221,7 @@ def oracle(out: Path, unsupported, max_iterations: int = 40, rel_tol: float = 0.
         np.savetxt(csv, np.column_stack([t, F]), delimiter=",", header="time,F", comments="", fmt="%.10g")
         path = scenario(out, f"oracle_{i}", f'Playback = {{ fmu = "{FMUS / "Playback.fmu"}", step = 0.001 }}',
                         '"Cobot.F_cmd" = "Playback.y"',
-                        f'"Cobot.mode" = 1\n"Playback.file" = "{csv}"\n"Playback.column" = "F"\n')
+                        {"Cobot.mode": 1, "Playback.file": str(csv), "Playback.column": "F"})
         _, res = run(path)
         history.append(m1_std(res))
         if len(history) == 1 or history[-1] < min(history[:-1]):
@@ -230,32 +232,13 @@ def oracle(out: Path, unsupported, max_iterations: int = 40, rel_tol: float = 0.
     return best, history
 
 
-def python_solve_times(n: int = 1500) -> np.ndarray:
-    """SurrogateMPC.step on the surrogate in closed loop, from a window of measured data."""
-    from models.sysid import load_csv
-    model = load_model(MODEL)
-    mpc = SurrogateMPC(model, MpcSettings())
-    data = load_csv(ROOT / "build" / "models" / "sysid" / "results.csv", ["Cobot.F_demand"],
-                    ["Task.M1_meas"]).resampled(model.dt)
-    _, X = model.states(data)
-    x, u_applied = X[:, 0].copy(), float(data.u[model.window.first, 0])
-    times = []
-    for k in range(n):
-        t0 = time.perf_counter()
-        u_next = mpc.step(x, REF)
-        times.append(time.perf_counter() - t0)
-        x = model._A @ x + model.B[:, 0] * (u_applied - model.u_offset[0])
-        u_applied = u_next
-    return np.array(times[50:])
-
-
 C_REPLAYS = 3   # ControllerC's timing replays: a VM's jitter (steal time) moves a single replay's p99
 
 
 def c_step_times(mpc_result, replays: int = C_REPLAYS, fmu: Path = FMUS / "ControllerC.fmu") \
         -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """fmi2DoStep of ControllerC at its sample instants, fed the torque of an MPC run; each
-    replay on a new instance: (wall times, the FMU's own solve_time) per replay."""
+    """fmi2DoStep of ControllerC at its sample instants and `mpc`'s tuning, fed the torque of
+    an MPC run; each replay on a new instance: (wall times, the FMU's own solve_time) per replay."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
     import ctypes
@@ -271,6 +254,8 @@ def c_step_times(mpc_result, replays: int = C_REPLAYS, fmu: Path = FMUS / "Contr
         fmu.setupExperiment(startTime=0.0)
         fmu.enterInitializationMode()
         fmu.setReal([vr["M1_ref"]], [REF])
+        for name, value in TUNING.items():
+            fmu.setReal([vr[name]], [value])
         fmu.exitInitializationMode()
         raw = fmu._functions
         do_step, set_real, get_real = raw["fmi2DoStep"], raw["fmi2SetReal"], raw["fmi2GetReal"]
@@ -296,20 +281,33 @@ def c_step_times(mpc_result, replays: int = C_REPLAYS, fmu: Path = FMUS / "Contr
     return walls, internals
 
 
-def python_step_times(mpc_result) -> np.ndarray:
+def python_step_times(mpc_result) -> tuple[np.ndarray, np.ndarray]:
     """SampledMPC.step (the Python Controller's work: block mean, history, window state,
-    solve) at its sample instants, fed the torque of an MPC run, as c_step_times."""
+    solve) at its sample instants and `mpc`'s tuning, fed the torque of an MPC run (the
+    controller is deterministic: the run's own QPs), as c_step_times; and SurrogateMPC.step
+    (the solve, with its input checks) within it."""
     from models.mpc import SampledMPC
-    ctrl = SampledMPC(load_model(MODEL), MpcSettings())
-    wall = []
+    ctrl = SampledMPC(load_model(MODEL), MpcSettings(**TUNING))
+    solve, solves = ctrl.mpc.step, []
+
+    def timed(*args):
+        t0 = time.perf_counter_ns()
+        u = solve(*args)
+        solves.append(time.perf_counter_ns() - t0)
+        return u
+    ctrl.mpc.step = timed
+    wall, inner = [], []
     m1 = mpc_result["Task.M1_meas"]
     for k in range(len(m1) - 1):
+        n = len(solves)
         t0 = time.perf_counter_ns()
         ctrl.step(k * 0.001, float(m1[k]), REF)
         dt_ns = time.perf_counter_ns() - t0
         if k % 10 == 0 and k * 0.001 > 7.0:      # sample instants once the window is full
             wall.append(dt_ns * 1e-9)
-    return np.array(wall)
+            if len(solves) > n:
+                inner.append(solves[-1] * 1e-9)
+    return np.array(wall), np.array(inner)
 
 
 def stats(x: np.ndarray) -> dict:
@@ -347,13 +345,14 @@ def replay_stats(walls: list[np.ndarray]) -> dict:
 
 def timing(mpc_result) -> dict:
     model = load_model(MODEL)
-    t_py = python_solve_times()
-    t_py_step = python_step_times(mpc_result)
+    t_py_step, t_py = python_step_times(mpc_result)
     wall_c, internal_c = c_step_times(mpc_result)
     c_wall = replay_stats(wall_c)
     c_internal = {**stats(np.concatenate(internal_c)), "per_replay": [stats(w) for w in internal_c]}
-    return {"horizon_s": 0.5, "horizon_steps": 50, "n_moves": 10, "model_states": model.nx,
-            "model_rank": model.meta.get("rank"), "model_period_samples": model.meta.get("period_samples"),
+    s = MpcSettings(**TUNING)
+    return {"horizon_s": s.horizon, "horizon_steps": round(s.horizon / model.dt), "n_moves": s.n_moves,
+            "model_states": model.nx, "model_rank": model.meta.get("rank"), "model_segments": model.segments,
+            "model_period_samples": model.meta.get("period_samples"), "fmu_MB": (FMUS / "ControllerC.fmu").stat().st_size / 1e6,
             "python_SurrogateMPC_step": stats(t_py), "python_SampledMPC_step": stats(t_py_step),
             "ControllerC_fmi2DoStep": c_wall, "ControllerC_internal_solve_time": c_internal}
 
@@ -362,7 +361,9 @@ def timing_line(timing: dict) -> str:
     py, ps, c, ci = (timing[k] for k in ("python_SurrogateMPC_step", "python_SampledMPC_step",
                                          "ControllerC_fmi2DoStep", "ControllerC_internal_solve_time"))
     cf = c["fastest_replay_per_step"]
-    return (f"solve time per step (horizon 0.5 s = 50 steps, 10 moves, {timing['model_states']}-state surrogate): "
+    return (f"solve time per step (horizon {timing['horizon_s']:g} s = {timing['horizon_steps']} steps, "
+            f"{timing['n_moves']} moves, {timing['model_states']}-state surrogate of rank {timing['model_rank']}, "
+            f"{timing['model_segments']} phase segments; ControllerC {timing['fmu_MB']:.1f} MB): "
             f"Python median {py['median_us']:.0f} us, p99 {py['p99_us']:.0f} us (whole sample step with history "
             f"and window state: median {ps['median_us']:.0f} us, p99 {ps['p99_us']:.0f} us); ControllerC fmi2DoStep median "
             f"{c['median_us']:.1f} us, p99 {c['p99_us']:.1f} us over {len(c['per_replay'])} replays (each: p99 "
@@ -380,39 +381,32 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cpus, Python {platform.python_version()}")
     if args.timing_only:
-        _, mpc = run(mpc_scenario(out, "mpc_timing", fmu="Controller",
-                                  parameters=NOISE))
+        _, mpc = run(mpc_scenario(out, "mpc_timing"))
         print(timing_line(timing(mpc)))
         exit_process(0)
     runs, figures = {}, {}
-    _, unsup = run(scenario(out, "unsupported", parameters='"Cobot.mode" = 0\n'))
+    _, unsup = run(scenario(out, "unsupported", parameters={"Cobot.mode": 0}))
     runs["unsupported"] = (unsup, m1_std(unsup))
-    _, free = run(scenario(out, "free", parameters='"Cobot.mode" = 2\n"Cobot.profile_gain" = 30.0\n'))
+    _, free = run(scenario(out, "free", parameters={"Cobot.mode": 2, "Cobot.profile_gain": 30.0}))
     runs["profile playback"] = (free, m1_std(free))
-    s_mpc, mpc = run(mpc_scenario(out, "mpc", fmu="Controller", parameters=NOISE))
+    # `mpc` for 180 s, with ControllerC (the Controller's commands to 1e-6 N, tests/test_mpc.py):
+    # its first 60 s are the run, its cycles the long run's figures, its last 48 s (the same task
+    # cycles 20 cycles later) the learnt candidate of the oracle
+    _, mpc_long = run(mpc_scenario(out, "mpc_long", stop=LONG_STOP))
+    mpc = segment(mpc_long, 0.0, T_STOP)
     runs["MPC"] = (mpc, m1_std(mpc))
-    # the oracle sees no sensor: the MPC without sensor noise separates noise from model error
-    _, mpc_clean = run(mpc_scenario(out, "mpc_no_noise", fmu="Controller", parameters='"Task.M1_noise_std" = 0.0\n'))
-    runs["MPC, no sensor noise"] = (mpc_clean, m1_std(mpc_clean))
-    # what a clean sensor allows: almost no move penalty, a light period term (faster learning),
-    # the disturbance estimate; run for 180 s: its first 60 s are the run, its last 48 s the
-    # learnt candidate of the oracle
-    _, sharp_long = run(mpc_scenario(out, "mpc_no_noise_sharp", parameters=CLEAN_TUNED, stop=LONG_STOP))
-    mpc_sharp = segment(sharp_long, 0.0, T_STOP)
-    runs["MPC, no sensor noise, tuned for it"] = (mpc_sharp, m1_std(mpc_sharp))
-    # the Python Controller on the phase-segmented surrogates
-    seg = segmented_models(out)
-    _, r = run(mpc_scenario(out, "mpc_segmented", fmu="Controller",
-                            parameters=NOISE + f'"Controller.model_file" = "{seg["noisy sensor"]}"\n'))
-    runs["MPC, phase-segmented surrogate"] = (r, m1_std(r))
-    _, r = run(mpc_scenario(out, "mpc_no_noise_segmented", fmu="Controller",
-                            parameters=CLEAN_SEGMENTED + f'"Controller.model_file" = "{seg["clean sensor"]}"\n'))
-    runs["MPC, no sensor noise, tuned for it, phase-segmented surrogate"] = (r, m1_std(r))
-    # the oracle: the better of the ILC's open-loop profile and the learnt clean-sensor MPC
+    # what the phase segments give: the Python Controller on a time-invariant surrogate
+    lti = time_invariant_model(out)
+    _, r = run(mpc_scenario(out, "mpc_time_invariant", fmu="Controller",
+                            overrides={**LTI_CLEAN, "Controller.model_file": str(lti)}))
+    runs["MPC, time-invariant surrogate"] = (r, m1_std(r))
+    _, noisy = run(mpc_scenario(out, "mpc_noisy", base=NOISY))
+    runs["MPC, 0.05 N*m sensor (mpc_noisy)"] = (noisy, m1_std(noisy))
+    # the oracle: the better of the ILC's open-loop profile and the learnt `mpc`
     orc_ilc, history = oracle(out, unsup)
-    learnt = segment(sharp_long, LONG_STOP - T_STOP, LONG_STOP)
+    learnt = segment(mpc_long, LONG_STOP - T_STOP, LONG_STOP)
     oracles = {"ILC on the full co-simulation": orc_ilc,
-               f"clean-sensor MPC, cycles {LONG_STOP - T_STOP + T_FROM:.0f}-{LONG_STOP:.0f} s": learnt}
+               f"`mpc`, cycles {LONG_STOP - T_STOP + T_FROM:.0f}-{LONG_STOP:.0f} s": learnt}
     candidates = {name: m1_std(res) for name, res in oracles.items()}
     orc = oracles[min(candidates, key=candidates.get)]    # a tie goes to the ILC (listed first)
     runs["oracle"] = (orc, m1_std(orc))
@@ -428,14 +422,13 @@ def main(argv=None) -> int:
     u, m, o = (figures[k]["M1_std_Nm"] for k in ("unsupported", "MPC", "oracle"))
     figures["MPC"]["reduction_vs_unsupported_percent"] = 100 * (1 - m / u)
     figures["oracle"]["reduction_vs_unsupported_percent"] = 100 * (1 - o / u)
-    figures["MPC"]["ratio_to_oracle"] = m / o
-    for name in CONTROLLED[1:]:
+    for name in CONTROLLED:
         figures[name]["ratio_to_oracle"] = figures[name]["M1_std_Nm"] / o
     o_steady = figures["oracle"]["steady_state"]["std_Nm"]
     for name in CONTROLLED:
         figures[name]["steady_state"]["ratio_to_oracle"] = figures[name]["steady_state"]["std_Nm"] / o_steady
-    # no controller that learns the task's torque from this sensor can do better than this
-    bound = learning_bound(unsup, mpc, figures["oracle"]["steady_state"]["band_rms_Nm"][RESIDUAL_BANDS[-1]])
+    # no controller that learns the task's torque from the sensor of `mpc_noisy` can do better than this
+    bound = learning_bound(unsup, noisy, figures["oracle"]["steady_state"]["band_rms_Nm"][RESIDUAL_BANDS[-1]])
     for kind in ("unbiased", "wiener"):
         bound[f"{kind}_window_ratio_to_oracle"] = bound[f"{kind}_window_Nm"] / o
     # what 1.5x the oracle leaves for the noise part of the averaging bound (N/n, and N scales with the
@@ -447,13 +440,19 @@ def main(argv=None) -> int:
     figures["learning bound"] = bound
     plot(out / "comparison.png", runs)
 
+    # the variations, each on ControllerC at the tuning of `mpc` (base NOMINAL) or of `mpc_noisy`;
+    # the unsupported run of each with the same plant
     robust = {}
-    for name, par in (("payload +0.5 kg", '"Arm.m_payload" = 0.5\n'),
-                      ("muscles 20 % weaker", '"Muscles.force_scale" = 0.8\n'),
-                      ("sensor noise 0.2 N*m", '"Task.M1_noise_std" = 0.2\n"Task.seed" = 5\n')):
-        tag = name.split()[0]
-        _, u_res = run(scenario(out, f"unsupported_{tag}", parameters='"Cobot.mode" = 0\n' + par))
-        _, r = run(mpc_scenario(out, f"mpc_{tag}", parameters=par))
+    for name, plant, base in (("payload +0.5 kg", {"Arm.m_payload": 0.5}, NOMINAL),
+                              ("muscles 20 % weaker", {"Muscles.force_scale": 0.8}, NOMINAL),
+                              ("sensor noise 0.05 N*m", {"Task.M1_noise_std": 0.05, "Task.seed": 21}, NOMINAL),
+                              ("sensor noise 0.2 N*m", {"Task.M1_noise_std": 0.2, "Task.seed": 5}, NOMINAL),
+                              ("sensor noise 0.2 N*m, noise tuning (mpc_noisy's)",
+                               {"Task.M1_noise_std": 0.2, "Task.seed": 5}, NOISY)):
+        tag = "_".join(name.replace("*", "").replace("%", "").replace("+", "").replace("(", "").replace(")", "")
+                       .replace(",", "").replace("'", "").split())
+        _, u_res = run(scenario(out, f"unsupported_{tag}", parameters={"Cobot.mode": 0, **plant}))
+        _, r = run(mpc_scenario(out, f"mpc_{tag}", overrides=plant, base=base))
         F = r["Controller.F_cmd"]
         robust[name] = {"M1_std_unsupported_Nm": m1_std(u_res), "M1_std_mpc_Nm": m1_std(r),
                         "reduction_percent": 100 * (1 - m1_std(r) / m1_std(u_res)),
@@ -462,25 +461,18 @@ def main(argv=None) -> int:
                         "status_counts": status_counts(r),
                         "M1_max_abs_Nm": float(np.max(np.abs(r["Task.M1"][r["time"] >= T_FROM])))}
 
-    # a long run: the MPC must not degrade after the first minute (a summed sample clock
+    # the long run: the MPC must not degrade after the first minute (a summed sample clock
     # made it decide on two consecutive 1 ms steps from 91.69 s on, and it went unstable)
-    _, long_run = run(mpc_scenario(out, "mpc_long", parameters=NOISE, stop=LONG_STOP))
-    long = {"stop_s": LONG_STOP, "M1_std_per_cycle_Nm": m1_std_per_cycle(long_run, t_stop=LONG_STOP),
-            "status_counts": status_counts(long_run)}
+    long = {"stop_s": LONG_STOP, "M1_std_per_cycle_Nm": m1_std_per_cycle(mpc_long, t_stop=LONG_STOP),
+            "status_counts": status_counts(mpc_long)}
 
     times = timing(mpc)
-    # ControllerC on the phase-segmented surrogate of `mpc` (its tables compiled in), replaying the
-    # torque of that run with the Python Controller at the same (default) settings: the same commands
-    from fmus.controllerc.build import build_controller_c
-    seg_fmu = build_controller_c(seg["noisy sensor"], out / "ControllerC_segmented")
-    seg_walls, _ = c_step_times(runs["MPC, phase-segmented surrogate"][0], fmu=seg_fmu)
-    times["ControllerC_segmented_fmi2DoStep"] = {**replay_stats(seg_walls), "fmu_MB": seg_fmu.stat().st_size / 1e6}
     summary = {"window_s": [T_FROM, T_STOP], "reference_Nm": REF, "figures": figures, "robustness": robust,
                "long_run": long, "timing": times,
                "oracle": "the better of: iterative learning control on the full co-simulation (until an "
                          "iteration improves by < 2 %), force played back through the cobot (follow mode), from "
-                         f"the feed-forward ({len(history)} iterations); and the clean-sensor MPC after "
-                         f"{LONG_STOP - T_STOP:.0f} s of learning (the same task cycles, later)",
+                         f"the feed-forward ({len(history)} iterations); and `mpc` after "
+                         f"{LONG_STOP - T_STOP:.0f} s more learning (the same task cycles, later)",
                "machine": platform.node()}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     lines = ["| run | M1 std (N·m) | reduction vs unsupported |", "|---|---|---|"]
@@ -503,29 +495,24 @@ def main(argv=None) -> int:
     lb = figures["learning bound"]
     needed = lb["periods_needed_for_1.5x_oracle"]
     lines += ["", "lower bound for any controller that knows the plant exactly but the task's torque only through "
-              f"this sensor (0-20 Hz; above, the oracle's {lb['floor_above_band_Nm']:.4f}): the noise of one period "
+              f"the sensor of `mpc_noisy` (0-20 Hz; above, the oracle's {lb['floor_above_band_Nm']:.4f}): the noise of one period "
               f"in the band is {lb['noise_per_period_Nm']:.4f} N·m; per cycle, averaging the periods seen: "
               + ", ".join(f"{x:.4f}" for x in lb["unbiased_per_cycle_Nm"])
               + f"; over the window {lb['unbiased_window_Nm']:.4f} = {lb['unbiased_window_ratio_to_oracle']:.2f}x "
               f"the oracle; knowing each line's power in advance {lb['wiener_window_Nm']:.4f} = "
               f"{lb['wiener_window_ratio_to_oracle']:.2f}x; 1.5x the oracle needs "
               + (f"{needed:.0f} periods seen (averaging), or over the window a sensor noise of at most "
-                 f"{lb['sensor_noise_for_1.5x_Nm']:.3f} N·m (that of `mpc`: {NOISE_STD})" if needed is not None
+                 f"{lb['sensor_noise_for_1.5x_Nm']:.3f} N·m (that of `mpc_noisy`: {NOISE_STD})" if needed is not None
                  else "a lower floor above 20 Hz")]
     lines += ["", "| MPC variant | M1 std unsupported | M1 std MPC | reduction | F_cmd range (N) | status counts |",
               "|---|---|---|---|---|---|"]
     for name, r in robust.items():
-        lines.append(f"| {name} | {r['M1_std_unsupported_Nm']:.3f} | {r['M1_std_mpc_Nm']:.3f} | "
+        lines.append(f"| {name} | {r['M1_std_unsupported_Nm']:.3f} | {r['M1_std_mpc_Nm']:.4f} | "
                      f"{r['reduction_percent']:.1f} % | {r['F_cmd_min_N']:.1f} .. {r['F_cmd_max_N']:.1f} | "
                      f"{r['status_counts']} |")
     lines += ["", f"long run (ControllerC, {LONG_STOP:.0f} s), M1 std per task cycle from {T_FROM:.0f} s (N·m): "
               + ", ".join(f"{x:.4f}" for x in long["M1_std_per_cycle_Nm"]) + f"; status counts {long['status_counts']}"]
-    cs = times["ControllerC_segmented_fmi2DoStep"]
     lines += ["", timing_line(times),
-              f"ControllerC on the phase-segmented surrogate of `mpc` ({cs['fmu_MB']:.1f} MB FMU): fmi2DoStep "
-              f"median {cs['median_us']:.1f} us, p99 {cs['p99_us']:.1f} us over {len(cs['per_replay'])} replays "
-              f"(each: p99 " + " / ".join(f"{r['p99_us']:.1f}" for r in cs["per_replay"])
-              + f" us; each step's fastest replay: p99 {cs['fastest_replay_per_step']['p99_us']:.1f} us)",
               f"MPC / oracle residual: {m / o:.2f}; oracle: {figures['oracle']['from']} (candidates: "
               + ", ".join(f"{k} {v:.4f}" for k, v in candidates.items()) + "); ILC iterations: "
               + ", ".join(f"{h:.4f}" for h in history)]

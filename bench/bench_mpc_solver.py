@@ -32,16 +32,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench_mpc import REF, TUNING  # noqa: E402
+from build_fmus import MODEL_DATA as DATA  # noqa: E402
 from models.mpc import MpcSettings, MpcStatus, SampledMPC  # noqa: E402
 from models.sysid import load_model  # noqa: E402
 from models.tables import read_columns  # noqa: E402
 
 MODEL = ROOT / "build" / "models" / "mpc_model.npz"
-DATA = ROOT / "build" / "models" / "sysid" / "results.csv"
-REF = -4.859   # the `mpc` scenario's reference
-CLEAN = dict(r_move=1e-6, r_period=1e-4, settle_ratio=0.0, disturbance_gain=1.0)   # the clean-sensor tuning of bench_mpc.py
-CASES = [("default tuning", {}, REF),
-         ("clean-sensor tuning", CLEAN, REF),
+CLEAN = TUNING   # `mpc`'s: a clean sensor; the defaults are the noise tuning of `mpc_noisy`
+CASES = [("default (noise) tuning", {}, REF),
+         ("clean-sensor tuning (mpc)", CLEAN, REF),
          ("clean-sensor tuning, M1_ref -3", CLEAN, -3.0),
          ("default, M1_ref +20 (support saturated at 0)", {}, 20.0),
          ("default, M1_ref -12 (support near F_cap)", {}, -12.0)]
@@ -54,8 +54,10 @@ class Reference:
         self.mpc = mpc
         self.solver = None
 
-    def solve(self, x, r, u_prev, d) -> np.ndarray | None:
-        H, g, A, lba, uba, lbx, ubx = (np.array(v) for v in self.mpc.qp_data(x, r, u_prev, self.mpc.weights, d))
+    def solve(self, x, r, u_prev, d, phase) -> np.ndarray | None:
+        extra = self.mpc.phase_inputs(phase) if self.mpc.phased else ()
+        H, g, A, lba, uba, lbx, ubx = (np.array(v) for v in self.mpc.qp_data(x, r, u_prev, self.mpc.weights, d,
+                                                                                *extra))
         if self.solver is None:
             with contextlib.redirect_stdout(io.StringIO()):   # qpOASES prints its licence banner
                 self.solver = ca.conic("reference", "qpoases", {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()},
@@ -79,19 +81,19 @@ def replay(m1: np.ndarray, settings: MpcSettings, ref: float) -> dict:
         calls[0] += 1
         return solve(*args)
 
-    def checked(x, r, d=0.0):
+    def checked(x, r, d=0.0, phase=None):
         nonlocal worst, compared, unsolved_reference, failed_solvable
         calls[0], u_prev = 0, mpc.u_last
-        u = step(x, r, d)
+        u = step(x, r, d, phase)
         if calls[0] == 0:                       # warming up or input not finite: no QP
             return u
         failed = mpc.status == MpcStatus.SOLVER_FAILED
         attempts["all failed" if failed else str(calls[0])] += 1
         times.append(mpc.solve_time)
         if failed:
-            failed_solvable += reference.solve(x, r, u_prev, d) is not None
+            failed_solvable += reference.solve(x, r, u_prev, d, phase) is not None
         elif calls[0] > 1 or len(times) % 10 == 0:
-            z_ref = reference.solve(x, r, u_prev, d)
+            z_ref = reference.solve(x, r, u_prev, d, phase)
             if z_ref is None:
                 unsolved_reference += 1
             else:

@@ -170,11 +170,15 @@ class SmoothedHistory:
 
 @dataclass
 class MpcSettings:
-    horizon: float = 0.5         # s, prediction horizon
+    horizon: float = 0.3         # s, prediction horizon (the clean-sensor tuning of `mpc` is best at 0.3 on the
+                                 # default phase-segmented surrogate; this noise tuning gives the same there at
+                                 # 0.3 and 0.5: docs/models/mpc.md)
     n_moves: int = 10            # free moves (blocked) over the horizon
     q_track: float = 1.0         # 1/(N*m)^2, torque tracking weight
-    r_move: float = 1e-3         # 1/N^2, weight of command changes while learning fast (LearningSchedule;
-                                 # with a clean sensor 1e-6, r_period 1e-4, settle_ratio 0, disturbance_gain 1)
+    r_move: float = 1e-3         # 1/N^2, weight of command changes while learning fast (LearningSchedule).
+                                 # These defaults are for a noisy torque reading (0.05 N*m, `mpc_noisy`); with
+                                 # a clean sensor (`mpc`) r_move 1e-6, r_period 3e-5, settle_ratio 0,
+                                 # disturbance_gain 1
     r_period: float = 3e-4       # 1/N^2, weight of the correction to last period's commands while learning
                                  # fast: a reference step is learnt ~6x per period (periodic window models;
                                  # no effect on a model without a period)

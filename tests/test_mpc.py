@@ -8,12 +8,29 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from build_fmus import MODEL_DATA, MODEL_DIR
 from conftest import ROOT, write_toml
 from models.mpc import (LearningSchedule, MpcSettings, MpcStatus, SampleClock, SampledMPC, SmoothedHistory,
                         SurrogateMPC, best_constant_reference, binomial_kernel)
 from models.sysid import HAVOKc, IOData, load_model
 
-MODEL = ROOT / "build" / "models" / "mpc_model.npz"
+MODEL = MODEL_DIR / "mpc_model.npz"    # the default surrogate (phase-segmented)
+
+
+def time_invariant(model):
+    """A phase-segmented HAVOKc's time-invariant fit alone (its Xi_A, Xi_B and the window
+    matrices A, B assembled from them): the tests with plant = model step the window state
+    with A, which has no phase."""
+    from models.sysid.havokc import HavokcModel
+    e = model.extras
+    return HavokcModel(model.A, model.B, model.C, model.D, model.dt, window=model.window, lift=e["lift"],
+                       project=e["project"], Xi_A=e["Xi_A"], Xi_B=e["Xi_B"], meta={**model.meta, "segments": 0},
+                       u_offset=model.u_offset, y_offset=model.y_offset)
+
+
+def default_time_invariant():
+    """The default surrogate's time-invariant fit (plant = model tests)."""
+    return time_invariant(load_model(MODEL))
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +111,7 @@ def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, mod
     The MPC learns a new command over task periods (it repeats last period's commands
     plus corrections; the error shrinks about 6x per period here), so each level is
     checked after ten."""
-    model = small_model if model_source == "small" else load_model(MODEL)
+    model = small_model if model_source == "small" else default_time_invariant()
     # the horizon may not exceed one period (the MPC corrects last period's commands)
     mpc = SurrogateMPC(model, MpcSettings(horizon=0.3) if model_source == "small" else MpcSettings())
     A, B, C = model._A, model.B[:, 0], model.C[0]
@@ -115,14 +132,15 @@ def test_tracks_a_reference_step_on_the_surrogate(small_model, project_fmus, mod
 
 
 def test_disturbance_estimate_corrects_an_output_step_within_the_period():
-    """Plant = the default surrogate, reference -5 N*m, and at 15 s a step of 0.5 N*m on
-    the torque (a new load). Without the estimate the periodic window model takes the
-    deviation to fade and corrects it one period later: rms error over the period after
-    the step measured 0.274 N*m; with disturbance_gain 1 (DMC) 0.124 N*m (0.45x; 0.5:
-    0.125). Asserted: below 0.6x. Both return to the reference (measured max |error|
-    over the last second 1e-4 and 2e-5 N*m; asserted < 1e-3), every step solved. The
-    estimate is the low-passed one-step error: d += K ((y - y_hat) - d)."""
-    model = load_model(MODEL)
+    """Plant = the default surrogate's time-invariant fit, reference -5 N*m, and at 15 s a
+    step of 0.5 N*m on the torque (a new load). Without the estimate the periodic window
+    model takes the deviation to fade and corrects it one period later: rms error over
+    the period after the step measured 0.209 N*m; with disturbance_gain 1 (DMC) 0.152
+    N*m (0.73x, at horizon 0.3 and 0.5 s alike; 0.45x on the earlier rank-50 surrogate
+    of the 60 s `sysid`). Asserted: below 0.85x. Both return to the reference (measured
+    max |error| over the last second 1.7e-4 and 1.5e-4 N*m; asserted < 1e-3), every
+    step solved. The estimate is the low-passed one-step error: d += K ((y - y_hat) - d)."""
+    model = default_time_invariant()
     A, B, C = model._A, model.B[:, 0], model.C[0]
     P, step_at, n, r = model.window.period, 1500, 3000, -5.0
     rms = {}
@@ -139,7 +157,7 @@ def test_disturbance_estimate_corrects_an_output_step_within_the_period():
         e = np.array(errors)
         rms[gain] = float(np.sqrt(np.mean(e[step_at:step_at + P] ** 2)))
         assert np.max(np.abs(e[-100:])) < 1e-3, gain
-    assert rms[1.0] < 0.6 * rms[0.0], rms
+    assert rms[1.0] < 0.85 * rms[0.0], rms
     est = SampledMPC(model, MpcSettings(disturbance_gain=0.5)).disturbance
     assert est.update(1.0, 0.5) == 0.25 and est.update(1.0, float("nan")) == 0.25   # no prediction: held
     with pytest.raises(ValueError, match="disturbance_gain"):
@@ -191,7 +209,7 @@ def test_reference_step_after_settling_restarts_fast_learning(small_model):
 
 @pytest.mark.parametrize("r, F_end", [(20.0, 0.0), (-60.0, 150.0)])
 def test_unreachable_reference_saturates_without_solver_failure(project_fmus, capsys, r, F_end):
-    """Plant = the default surrogate at rest, a reference the support cannot reach (above
+    """Plant = the default surrogate's time-invariant fit at rest, a reference the support cannot reach (above
     the unsupported torque: it would need pulling; below what F_cap gives): the command
     goes to the limit and stays there, every QP solved (status OK at every sample). With
     the force's bounds active on every move the QP is degenerate; qrqp failed on it from
@@ -199,7 +217,7 @@ def test_unreachable_reference_saturates_without_solver_failure(project_fmus, ca
     row became a bound and SOLVE_ATTEMPTS was added. The warm solves that fail on the way
     leave no trace on stderr (casadi prints the whole QP for each). Once saturated, each
     step starts from the saturated active set and solves with its first attempt."""
-    model = load_model(MODEL)
+    model = default_time_invariant()
     # soft output bounds out of the way: with F_cap the torque would pass the default -30 N*m
     mpc = SurrogateMPC(model, MpcSettings(r_move=1e-5, r_period=1e-4, y_min=-100.0))
     solve, attempts = mpc.function, []
@@ -262,12 +280,12 @@ def test_smoothed_history_keeps_ramps_and_cuts_noise():
 
 
 def test_memory_smoothing_keeps_measurement_noise_from_being_injected(project_fmus):
-    """Plant = the default surrogate, at rest, measured with white noise: without the
-    low-pass the periodic memory predicts last period's noise to repeat and the MPC
+    """Plant = the default surrogate's time-invariant fit, at rest, measured with white
+    noise: without the low-pass the periodic memory predicts last period's noise to repeat and the MPC
     pushes it into the true torque; with m = 8 the true torque varies clearly less:
-    measured 0.70x (0.64x with seed 2; m = 4: 0.79x), asserted < 0.9x. Both runs see the
+    measured 0.60x (0.61x with seed 2; m = 4: 0.69x), asserted < 0.9x. Both runs see the
     same noise, so the ratio varies far less than the std estimates over 1200 samples."""
-    model = load_model(MODEL)
+    model = default_time_invariant()
     A, B, C = model._A, model.B[:, 0], model.C[0]
     stds = {}
     for m in (0, 8):
@@ -337,32 +355,52 @@ def test_controller_fmus_decide_at_every_sample_instant(project_fmus, fmu):
         sorted(set(changed) - set(solving))[:5]
 
 
-def mpc_with_controller_c(project_fmus) -> str:
-    """The shipped `mpc` scenario with ControllerC in the Controller slot, runnable from anywhere."""
-    return ((ROOT / "cosim" / "scenarios" / "mpc.toml").read_text()
+def mpc_with_controller_c(project_fmus, name: str = "mpc") -> str:
+    """A shipped `mpc` scenario with ControllerC in the Controller slot, runnable from anywhere."""
+    return ((ROOT / "cosim" / "scenarios" / f"{name}.toml").read_text()
             .replace('"../systems/teststand.toml"', f'"{ROOT}/cosim/systems/teststand.toml"')
             .replace('"../../build/fmus/Controller.fmu"', f'"{project_fmus}/ControllerC.fmu"'))
 
 
-def test_python_and_c_controllers_give_the_same_commands(project_fmus, tmp_path):
-    """`mpc` as shipped (Controller), and with ControllerC swapped in by one line:
-    the same force commands within 1e-6 N over the whole run."""
+def cycle_stds(result, t_from: float = 12.0, period: float = 6.0) -> np.ndarray:
+    """M1 std over each whole task cycle from t_from."""
+    t = result["time"]
+    return np.array([np.std(result["Task.M1"][(t >= c - 1e-9) & (t < c + period - 1e-9)])
+                     for c in np.arange(t_from, t[-1] - period + 1e-6, period)])
+
+
+@pytest.mark.parametrize("name", ["mpc", "mpc_noisy"])
+def test_python_and_c_controllers_give_the_same_commands(project_fmus, tmp_path, name):
+    """`mpc` and `mpc_noisy` as shipped (Controller), and with ControllerC swapped in by one
+    line: the same force commands within 1e-6 N over the whole run, the same statuses.
+    And the MPC does its job (bench/bench_mpc.py has the figures, the runs are
+    deterministic; the margins are for round-off between machines):
+    - `mpc` (clean sensor, tuned for it, the phase-segmented default surrogate): M1 std
+      over 12-60 s measured 0.00208 N*m (the oracle 0.00147: 1.42x), asserted < 0.0025
+      (1.7x); per cycle from 0.0037 to 0.0015 (last asserted < 0.0018); no settling
+      (settle_ratio 0), no step where every solve attempt failed;
+    - `mpc_noisy` (0.05 N*m sensor, the default noise tuning): measured 0.0155 N*m,
+      asserted < 0.02; the learning schedule settles in the run, at the same sample in both."""
     from cosim.runner import run_scenario
-    swap = write_toml(tmp_path / "mpc_c.toml", mpc_with_controller_c(project_fmus))
-    text_py = (ROOT / "cosim" / "scenarios" / "mpc.toml").read_text().splitlines()
+    swap = write_toml(tmp_path / f"{name}_c.toml", mpc_with_controller_c(project_fmus, name))
+    text_py = (ROOT / "cosim" / "scenarios" / f"{name}.toml").read_text().splitlines()
     text_c = swap.read_text().splitlines()
     changed = [(a, b) for a, b in zip(text_py, text_c) if a != b]
     assert len(changed) == 2 and "system" in changed[0][0]      # the relative system path, and the one slot line
-    s_py, r_py = run_scenario("mpc", None)
+    s_py, r_py = run_scenario(name, None)
     s_c, r_c = run_scenario(swap, None)
     assert s_py["complete"] and s_c["complete"]
     assert np.max(np.abs(r_py["Controller.F_cmd"] - r_c["Controller.F_cmd"])) <= 1e-6
     assert np.array_equal(r_py["Controller.status"], r_c["Controller.status"])
-    # the learning schedule settles in the run (24.5 s), at the same sample in both
     assert np.array_equal(r_py["Controller.settled"], r_c["Controller.settled"])
-    assert r_py["Controller.settled"][-1] == 1
-    # and the MPC does its job: M1 far steadier than without support
-    assert s_py["metrics"]["M1_std_Nm"] < 0.1 * 6.0
+    std, cycles = s_py["metrics"]["M1_std_Nm"], cycle_stds(r_py)
+    if name == "mpc":
+        assert std < 0.0025 and cycles[-1] < 0.0018, (std, cycles)
+        assert not np.any(r_py["Controller.settled"])
+        assert set(np.unique(r_py["Controller.status"])) <= {0, 1}
+    else:
+        assert std < 0.02, std
+        assert r_py["Controller.settled"][-1] == 1
 
 
 @pytest.mark.parametrize("max_attempts, disturbance_gain", [(8, 0.0), (2, 0.0), (8, 1.0)])
@@ -370,16 +408,16 @@ def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus, ma
     """Fed the identification run's measured torque (open loop) with M1_ref = -3 N*m,
     r_move = 1e-5 and warmup_gain 50 (at the default 100 no step fails altogether in
     these 15 s), the support saturates and the warm solve often fails: measured in
-    Python (bench_mpc_solver.replay), 6.7 % of the 849 solves need fallback attempts
-    (2-8) and 2 fail altogether.
+    Python (bench_mpc_solver.replay), 8.7 % of the 849 solves need fallback attempts
+    (2-7) and 3 fail altogether.
     Both controller FMUs give the same commands (1e-6 N) and statuses over these 15 s:
     ControllerC tries the same attempts in the same order, with the same checks, and
-    stops after as many (max_attempts 2: 45 of the 849 steps fail altogether), and
+    stops after as many (max_attempts 2: 88 of the 849 steps fail altogether), and
     estimates the output disturbance alike (disturbance_gain 1: the estimate is held
     across the failed steps)."""
     from fmpy.util import read_csv
     from harness import FmuHarness
-    m1 = read_csv(ROOT / "build" / "models" / "sysid" / "results.csv")["Task.M1_meas"][:15000]
+    m1 = read_csv(MODEL_DATA)["Task.M1_meas"][:15000]
     runs = {}
     for fmu in ("Controller", "ControllerC"):
         dut = FmuHarness(project_fmus / f"{fmu}.fmu", ["M1_meas"], ["F_cmd", "status"],
@@ -393,34 +431,6 @@ def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus, ma
     assert np.max(np.abs(F_py - F_c)) <= 1e-6
     assert np.array_equal(s_py, s_c)
     assert 2 in s_py                       # the path where every attempt fails is covered too
-
-
-def test_clean_sensor_mpc_learns_below_the_blocked_plan_floor(project_fmus, tmp_path):
-    """`mpc` without sensor noise (ControllerC, tuned for a clean sensor: r_move 1e-6,
-    r_period 1e-4, no settling: there is no noise to average; disturbance_gain 1):
-    deciding corrections to last period's commands, the MPC learns the periodic support
-    from cycle to cycle; the sixth cycle from 12 s (42-48 s) measured 0.0020 N*m. The
-    earlier form (a plan of blocked absolute commands) stopped at 0.0072 N*m. Asserted:
-    below 0.003 N*m. The disturbance estimate corrects within the period what was learnt
-    wrong: first cycle (12-18 s) measured 0.0089 N*m, without it 0.0199; asserted
-    < 0.013 N*m. No solver failure."""
-    from cosim.runner import run_scenario
-    text = (mpc_with_controller_c(project_fmus)
-            .replace("stop = 60.0", "stop = 48.0")
-            .replace('"Task.M1_noise_std" = 0.05', '"Task.M1_noise_std" = 0.0')
-            + '"Controller.r_move" = 1e-6\n"Controller.r_period" = 1e-4\n"Controller.settle_ratio" = 0\n'
-              '"Controller.disturbance_gain" = 1.0\n')
-    summary, res = run_scenario(write_toml(tmp_path / "clean.toml", text), None)
-    assert summary["complete"]
-    t = res["time"]
-    first, sixth = ((t >= t0 - 1e-9) & (t < t0 + 6.0 - 1e-9) for t0 in (12.0, 42.0))
-    assert float(np.std(res["Task.M1"][first])) < 0.013
-    assert float(np.std(res["Task.M1"][sixth])) < 0.003
-    # with so little regularisation the warm solve fails on degenerate QPs (the ramp from
-    # zero after the warm-up at 6.5 s): the fallbacks of SOLVE_ATTEMPTS solve every one
-    # (before them, ~15 steps failed and their ramps to zero were learnt into the next period)
-    failed = t[res["Controller.status"] == 2]
-    assert failed.size == 0, failed[:10]
 
 
 def test_controller_c_sources(project_fmus, tmp_path):
@@ -585,7 +595,7 @@ def test_phase_path_with_equal_segments_gives_the_time_invariant_commands(projec
     segments are equal: the default surrogate in closed loop with itself, a periodic
     torque on top, the disturbance estimate on. The commands agree to round-off
     (measured 2e-13 N over 20 s; asserted 1e-9 N)."""
-    model = load_model(MODEL)
+    model = default_time_invariant()
     fixed = SampledMPC(model, MpcSettings(disturbance_gain=1.0))
     phased = SampledMPC(segmented_copy(model, 6), MpcSettings(disturbance_gain=1.0))
     assert phased.mpc.phased and not fixed.mpc.phased
@@ -610,12 +620,12 @@ def test_both_controller_fmus_run_a_phase_segmented_surrogate_alike(project_fmus
     from fmus.controllerc.build import build_controller_c
     from harness import FmuHarness
     from models.sysid import load_csv
-    data = load_csv(ROOT / "build" / "models" / "sysid" / "results.csv", ["Cobot.F_demand"],
+    data = load_csv(MODEL_DATA, ["Cobot.F_demand"],
                     ["Task.M1_meas"]).resampled(0.01)
     path = HAVOKc(q=50, p=50, period=600, rank=50, segments=6).fit(data).model.save(tmp_path / "segmented.npz")
     model = load_model(path)
     assert model.meta["phase_origin_s"] == pytest.approx(0.01)
-    m1 = read_csv(ROOT / "build" / "models" / "sysid" / "results.csv")["Task.M1_meas"][:8000]
+    m1 = read_csv(MODEL_DATA)["Task.M1_meas"][:8000]
     ref = SampledMPC(model, MpcSettings())
     F_ref = [ref.step(k * 1e-3, float(y), -3.0) for k, y in enumerate(m1)]
     fmus = {"Controller": (project_fmus / "Controller.fmu", {"model_file": str(path)}),
@@ -628,23 +638,3 @@ def test_both_controller_fmus_run_a_phase_segmented_surrogate_alike(project_fmus
         assert statuses.count(0) > 1000 and set(statuses) <= {0, 1}, name
         diff = np.max(np.abs(np.array([o["F_cmd"] for o in outs]) - np.array(F_ref)))
         assert diff < (1e-9 if name == "Controller" else 1e-6), (name, diff)
-
-
-def test_clean_sensor_mpc_on_a_phase_segmented_surrogate_reaches_the_oracle_region(project_fmus, tmp_path):
-    """The headline of the segmented surrogate (bench_mpc.py): identified from 600 s of
-    `sysid` (its 0.05 N*m sensor; rank 62, 24 segments), the Python Controller in `mpc`
-    with a clean sensor, tuned for it (r_move 1e-6, r_period 3e-5, no settling,
-    disturbance_gain 1, horizon 0.3 s). Measured: M1 std over 12-60 s 0.0021 N*m (the
-    oracle's 0.0015: 1.39x), the last cycle 0.0015. Asserted: below 0.0025 and 0.0018,
-    margins for round-off between machines (the run is deterministic); the default
-    time-invariant surrogate gives 0.0039 (and diverges at r_period 3e-5)."""
-    import sys
-    sys.path.insert(0, str(ROOT / "bench"))
-    import bench_mpc as b
-    data = b.sysid_data(b.sysid_run(tmp_path, "sysid_long", b.SYSID_LONG, b.NOISE_STD))
-    path = HAVOKc(q=50, p=50, period=600, rank=62, segments=24).fit(data).model.save(tmp_path / "segmented.npz")
-    _, r = b.run(b.mpc_scenario(tmp_path, "clean_segmented", fmu="Controller",
-                                parameters=b.CLEAN_SEGMENTED + f'"Controller.model_file" = "{path}"\n'))
-    std, cycles = b.m1_std(r), b.m1_std_per_cycle(r)
-    assert set(np.unique(r["Controller.status"])) <= {0, 1}
-    assert std < 0.0025 and cycles[-1] < 0.0018, (std, cycles)

@@ -129,3 +129,24 @@ def test_sysid_long_is_sysid_for_longer():
         for key in ("name", "description", "stop"):
             doc["scenario"].pop(key)
     assert short == long
+
+
+def test_mpc_noisy_is_mpc_with_the_identification_sensor_and_the_default_tuning():
+    """`mpc_noisy` must stay `mpc` but for the sensor (0.05 N*m, that of `sysid`) and the
+    Controller's tuning: `mpc` sets the clean-sensor tuning, `mpc_noisy` leaves the defaults."""
+    import tomllib
+    from models.mpc import MpcSettings
+    clean, noisy, sysid = (tomllib.loads((ROOT / "cosim" / "scenarios" / f"{n}.toml").read_text())
+                           for n in ("mpc", "mpc_noisy", "sysid"))
+    p_clean, p_noisy = clean.pop("parameters"), noisy.pop("parameters")
+    assert p_noisy["Task.M1_noise_std"] == sysid["parameters"]["Task.M1_noise_std"] == 0.05
+    assert p_clean["Task.M1_noise_std"] == 0.0
+    tuning = {k: v for k, v in p_clean.items() if k.startswith("Controller.") and k != "Controller.M1_ref"}
+    assert tuning and all(getattr(MpcSettings(), k.split(".", 1)[1]) != v for k, v in tuning.items())
+    assert not any(k in p_noisy for k in tuning)
+    common = {k: v for k, v in p_clean.items() if k not in tuning and not k.startswith("Task.")}
+    assert common == {k: v for k, v in p_noisy.items() if not k.startswith("Task.")}
+    for doc in (clean, noisy):
+        for key in ("name", "description"):
+            doc["scenario"].pop(key)
+    assert clean == noisy
