@@ -43,6 +43,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import sys
 import time
 from pathlib import Path
@@ -449,8 +450,7 @@ def main(argv=None) -> int:
                               ("sensor noise 0.2 N*m", {"Task.M1_noise_std": 0.2, "Task.seed": 5}, NOMINAL),
                               ("sensor noise 0.2 N*m, noise tuning (mpc_noisy's)",
                                {"Task.M1_noise_std": 0.2, "Task.seed": 5}, NOISY)):
-        tag = "_".join(name.replace("*", "").replace("%", "").replace("+", "").replace("(", "").replace(")", "")
-                       .replace(",", "").replace("'", "").split())
+        tag = re.sub(r"[^a-z0-9.]+", "_", name.lower()).strip("_")     # a file name
         _, u_res = run(scenario(out, f"unsupported_{tag}", parameters={"Cobot.mode": 0, **plant}))
         _, r = run(mpc_scenario(out, f"mpc_{tag}", overrides=plant, base=base))
         F = r["Controller.F_cmd"]
