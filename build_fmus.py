@@ -57,6 +57,7 @@ MODEL_DIR = ROOT / "build" / "models"
 # 14 % error, this one with 2 %, bench/bench_phase_segments.py), rank 62, from the 600 s
 # identification experiment `sysid_long` (enough transitions per segment). docs/models/sysid.md
 MODEL_SCENARIO = "sysid_long"
+MODEL_FILE = MODEL_DIR / "mpc_model.npz"                  # the default surrogate itself
 MODEL_DATA = MODEL_DIR / MODEL_SCENARIO / "results.csv"   # its run (tests and benches replay its torque)
 MODEL_IDENTIFY = ["--input", "Cobot.F_demand", "--output", "Task.M1_meas", "--method", "havokc", "--dt", "0.01",
                   "--delays", "50", "--period", "6", "--rank", "62", "--segments", "24"]
@@ -123,7 +124,7 @@ def identify_default_model(fmu_dir: Path) -> Path:
     import json
     import subprocess
     MODEL_DIR.mkdir(parents=True, exist_ok=True)
-    model, stamp = MODEL_DIR / "mpc_model.npz", MODEL_DIR / "mpc_model.identify.json"
+    model, stamp = MODEL_FILE, MODEL_FILE.with_suffix(".identify.json")
     results = MODEL_DATA.parent
     slots = ["Arm", "Muscles", "Cobot", "Task", "Excitation"]
     inputs = [fmu_dir / f"{s}.fmu" for s in slots]

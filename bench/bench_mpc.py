@@ -57,12 +57,12 @@ sys.path.insert(0, str(ROOT))
 from cosim.cli import exit_process  # noqa: E402
 from cosim.metrics import RESIDUAL_BANDS_HZ, periodic_learning_bound, residual_split, whole_cycles  # noqa: E402
 from cosim.runner import run_scenario  # noqa: E402
-from models.mpc import MpcSettings, SurrogateMPC  # noqa: E402
+from build_fmus import MODEL_FILE as MODEL  # noqa: E402
+from models.mpc import MpcSettings  # noqa: E402
 from models.sysid import load_model  # noqa: E402
 
 SYSTEM = ROOT / "cosim" / "systems" / "teststand.toml"
 FMUS = ROOT / "build" / "fmus"
-MODEL = ROOT / "build" / "models" / "mpc_model.npz"
 T_FROM, T_STOP, A_CONTACT, F_CAP = 12.0, 60.0, 0.2, 150.0
 LEAD = 0.008 + 1 / (2 * np.pi * 8.0)   # the cobot's transport delay + lag time constant
 SAMPLE = 0.01           # s, the controller's sample period: F_cmd changes at most once per sample

@@ -33,12 +33,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench_mpc import REF, TUNING  # noqa: E402
-from build_fmus import MODEL_DATA as DATA  # noqa: E402
+from build_fmus import MODEL_DATA as DATA, MODEL_FILE as MODEL  # noqa: E402
 from models.mpc import MpcSettings, MpcStatus, SampledMPC  # noqa: E402
 from models.sysid import load_model  # noqa: E402
 from models.tables import read_columns  # noqa: E402
 
-MODEL = ROOT / "build" / "models" / "mpc_model.npz"
 CLEAN = TUNING   # `mpc`'s: a clean sensor; the defaults are the noise tuning of `mpc_noisy`
 CASES = [("default (noise) tuning", {}, REF),
          ("clean-sensor tuning (mpc)", CLEAN, REF),

@@ -99,9 +99,9 @@ class SolveAttempt(NamedTuple):
 # it cycled for its 30 iterations (dropping soft rows "for regularity") on 1.3 % of the
 # steps of bench_mpc.py's solve-time run, weighted on 0.3 %; the unweighted warm start
 # stays as the last attempt. bench/bench_mpc_solver.py (30 s of the identification
-# torque replayed open loop): with the default tuning 2.3 % of the steps need a fallback
-# and none fails; with r_move 1e-5, 10.0 % and 0.3 % (qpOASES solves those); every
-# solution equals qpOASES's within 6e-12 N. After a step whose whole plan lay on the
+# torque replayed open loop, the default surrogate): with the default tuning 3.3 % of the
+# steps need a fallback and none fails; with the clean-sensor tuning of `mpc`, 16.3 % and
+# 1.1 % (qpOASES solves those); every solution equals qpOASES's within 4e-12 N. After a step whose whole plan lay on the
 # lower (upper) bounds the next one starts with that active set (FIRST_ATTEMPT).
 # The C controller tries the same list in the same order (mpc_config.h).
 WARM = SolveAttempt(True, 1.0, 1 / 30, "")
@@ -386,10 +386,14 @@ class SurrogateMPC:
             "gs": gs, "gtg": np.einsum("pjm,pjn->pmn", gs, gs),
             "wx": gtf @ A0, "wsoft": fsoft @ A0, "wy": np.einsum("r,prd->pd", c, A0),
             "gb": np.einsum("pmr,pr->pm", gtf, b0), "fb": np.einsum("psr,pr->ps", fsoft, b0), "cb": b0 @ c}
+        # each phase's rows as casadi matrices once: converting ~1800 numbers from numpy at
+        # every call took ~150 of a step's ~420 us
+        self._phase_rows = [tuple(ca.DM(table[p]) for table in self.phase_data.values())
+                            for p in range(m.window.period)]
 
     def phase_inputs(self, phase: int) -> tuple:
         """The step Function's phase-dependent inputs at the phase of the newest sample."""
-        return tuple(table[phase] for table in self.phase_data.values())
+        return self._phase_rows[phase]
 
     def _fixed_terms(self, Phi, x, r, u_prev, d, S, c_off):
         """The model's part of the QP for a time-invariant surrogate: numbers folded in

@@ -8,29 +8,17 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from build_fmus import MODEL_DATA, MODEL_DIR
+from build_fmus import MODEL_DATA, MODEL_FILE as MODEL   # the default surrogate (phase-segmented)
 from conftest import ROOT, write_toml
 from models.mpc import (LearningSchedule, MpcSettings, MpcStatus, SampleClock, SampledMPC, SmoothedHistory,
                         SurrogateMPC, best_constant_reference, binomial_kernel)
 from models.sysid import HAVOKc, IOData, load_model
 
-MODEL = MODEL_DIR / "mpc_model.npz"    # the default surrogate (phase-segmented)
-
-
-def time_invariant(model):
-    """A phase-segmented HAVOKc's time-invariant fit alone (its Xi_A, Xi_B and the window
-    matrices A, B assembled from them): the tests with plant = model step the window state
-    with A, which has no phase."""
-    from models.sysid.havokc import HavokcModel
-    e = model.extras
-    return HavokcModel(model.A, model.B, model.C, model.D, model.dt, window=model.window, lift=e["lift"],
-                       project=e["project"], Xi_A=e["Xi_A"], Xi_B=e["Xi_B"], meta={**model.meta, "segments": 0},
-                       u_offset=model.u_offset, y_offset=model.y_offset)
-
 
 def default_time_invariant():
-    """The default surrogate's time-invariant fit (plant = model tests)."""
-    return time_invariant(load_model(MODEL))
+    """The default surrogate's time-invariant fit: the tests with plant = model step the
+    window state with A, which has no phase."""
+    return load_model(MODEL).time_invariant()
 
 
 @pytest.fixture(scope="module")

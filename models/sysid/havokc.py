@@ -86,6 +86,15 @@ class HavokcModel(WindowModel):
             A, B, C, D = Ar, Br, Cd, np.zeros((w.ny, w.nu))
         return LinearModel(A, B, C, D, self.dt, {"method": "havokc-reduced"}, self.u_offset, self.y_offset)
 
+    def time_invariant(self) -> "HavokcModel":
+        """The model without its phase segments: the time-invariant fit (Xi_A, Xi_B), whose
+        window matrices A, B every HAVOKc model carries (e.g. to step the window state)."""
+        e = self.extras
+        return HavokcModel(self.A, self.B, self.C, self.D, self.dt, window=self.window, lift=e["lift"],
+                           project=e["project"], Xi_A=e["Xi_A"], Xi_B=e["Xi_B"],
+                           meta={k: v for k, v in self.meta.items() if k not in ("segments", "phase_origin_s")},
+                           u_offset=self.u_offset, y_offset=self.y_offset)
+
     @property
     def segments(self) -> int:
         """Phase segments of the reduced dynamics (0: time-invariant)."""
