@@ -11,6 +11,9 @@
 3. Real-time factor of `free` at its 1 ms base step, as `cosim run` reports it
    (simulated seconds per wall second of the stepping loop), each of --repeat
    runs and the best (the run least disturbed by the rest of the machine). Goal >= 20.
+4. Against a second engine: `free` exported to SSP (cosim export-ssp) and run in
+   OSP libcosim (libcosimpy) and in our master, both Jacobi (libcosim's algorithm)
+   on the same FMUs, the stepping only, best of --repeat. Goal: ours >= 2x faster.
 
     python bench/bench_master.py [--seconds 10]
 """
@@ -164,7 +167,30 @@ def main(argv=None) -> int:
     print(f"free, full {summary['stop_time']:g} s at {summary['base_step'] * 1e3:g} ms base step, "
           f"{args.repeat} runs: real-time factor " + " ".join(f"{x:.1f}" for x in rtf)
           + f", best {max(rtf):.1f}   (goal >= 20)")
+    compare_with_libcosim(args.repeat)
     exit_process(0)
+
+
+def compare_with_libcosim(repeat: int) -> None:
+    import tempfile
+
+    from cosim.libcosim_engine import run_in_subprocess
+    from cosim.runner import run_scenario
+    from cosim.ssp import export_ssp
+    with tempfile.TemporaryDirectory(prefix="bench_master_") as tmp:
+        sc = load_scenario("free")
+        ssp = export_ssp(sc, Path(tmp) / "free.ssp")
+        scenario = Path(tmp) / "free_jacobi.toml"
+        scenario.write_text(f'[scenario]\nname = "free_jacobi"\nsystem = "{ssp}"\nstop = {sc.stop}\n'
+                            f'step = {sc.step}\ncoupling = "jacobi"\n')
+        ours = [run_scenario(scenario, None)[0] for _ in range(repeat)]
+        theirs = [run_in_subprocess(ssp, stop=sc.stop, variables=["Arm.phi1"]) for _ in range(repeat)]
+    best_ours = max(s["real_time_factor"] for s in ours)
+    best_theirs = max(r.real_time_factor for r in theirs)
+    print(f"free from its SSP, Jacobi, {sc.stop:g} s, {repeat} runs each: real-time factor")
+    print(f"  our master  " + " ".join(f"{s['real_time_factor']:.1f}" for s in ours) + f", best {best_ours:.1f}")
+    print(f"  libcosim    " + " ".join(f"{r.real_time_factor:.1f}" for r in theirs) + f", best {best_theirs:.1f}")
+    print(f"  ours / libcosim      {best_ours / best_theirs:8.2f}   (goal >= 2)")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Command line (also `python -m cosim`):
 
     cosim run SCENARIO --out DIR
+    cosim export-ssp SCENARIO --out FILE.ssp [--force]
     cosim identify RESULTS.csv --input COL --output COL --method havokc --out MODEL.npz
     cosim validate MODEL.npz RESULTS.csv [--json OUT.json] [--plot OUT.png]
 
@@ -54,10 +55,30 @@ def cmd_run(args) -> int:
     m = summary["metrics"]
     print(f"{summary['scenario']}: complete, {summary['time_reached']:.6g} s simulated, "
           f"real-time factor {summary['real_time_factor']:.1f}; results in {args.out}")
+    if summary.get("terminated"):
+        end = summary["terminated"]
+        print(f"  ended by {end['component']} at t = {end['time']:.6g} s (the FMU asked to end the simulation)")
     for key in ("M1_std_Nm", "M1_mean_Nm", "F_sup_max_N", "hand_tracking_rms_m"):
         if key in m:
             print(f"  {key} = {m[key]:.4g}")
     return 0
+
+
+# -- export-ssp (cosim/ssp.py) ---------------------------------------------------------
+def cmd_export_ssp(args) -> int:
+    from .config import load_scenario
+    from .ssp import export_ssp
+    out = args.out
+    if out.is_dir():
+        raise ScenarioError(out, "", "is a directory; --out names the .ssp file to write")
+    if out.exists() and not args.force:
+        raise ScenarioError(out, "", "file exists; pass --force to replace it")
+    scenario = load_scenario(args.scenario)
+    path = export_ssp(scenario, out)
+    print(f"{scenario.name}: {len(scenario.components)} components, {len(scenario.connections)} connections, "
+          f"{len(scenario.parameters)} parameters written to {path}")
+    return 0
+# -- end export-ssp ------------------------------------------------------------------------
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,6 +91,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     run.set_defaults(func=cmd_run)
+    ssp = sub.add_parser("export-ssp", help="write a scenario's system as an SSP 1.0 archive (libcosim loads it)")
+    ssp.add_argument("scenario", help="scenario TOML file, or the name of one in cosim/scenarios (e.g. free)")
+    ssp.add_argument("--out", required=True, type=Path, help="the .ssp file to write")
+    ssp.add_argument("--force", action="store_true", help="replace an existing file")
+    ssp.set_defaults(func=cmd_export_ssp)
     from .identify import add_parsers
     add_parsers(sub)
     return ap
@@ -95,6 +121,8 @@ def exit_process(code: int) -> NoReturn:
     shutdown (PythonFMU issue #228). Scripts that load Python FMUs end with this."""
     from .components import remove_extracted
     remove_extracted()
+    from .ssp import remove_extracted as remove_extracted_ssp   # systems read from .ssp archives
+    remove_extracted_ssp()
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)

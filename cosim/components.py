@@ -71,12 +71,22 @@ atexit.register(remove_extracted)
 
 
 class FMUError(Exception):
-    """An FMU call returned error or fatal (or the FMU could not be loaded)."""
+    """An FMU call returned discard, error or fatal (or the FMU could not be loaded)."""
 
     def __init__(self, component: str, time: float | None, call: str, status: str, log: list[str]):
         self.component, self.time, self.call, self.status, self.log = component, time, call, status, log
         when = f" at t = {time:.6g} s" if time is not None else ""
         super().__init__(f"component {component}{when}: {call} returned {status}")
+
+
+class StepDiscarded(FMUError):
+    """fmi2DoStep returned fmi2Discard. `terminated`: the FMU asks to end the simulation
+    (fmi2GetBooleanStatus(fmi2Terminated)); `last_time`: fmi2GetRealStatus(fmi2LastSuccessfulTime),
+    or None if the FMU cannot tell."""
+
+    def __init__(self, component: str, time: float, log: list[str], terminated: bool, last_time: float | None):
+        super().__init__(component, time, "fmi2DoStep", "discard", log)
+        self.terminated, self.last_time = terminated, last_time
 
 
 @dataclass(frozen=True)
@@ -107,8 +117,9 @@ def file_sha256(path: Path) -> str:
 
 
 class IOBlock:
-    """Value references and a preallocated value array for one FMI type; with `place`
-    (kind, offset, storage) from an OutputArena the values live in its storage there."""
+    """Value references and a preallocated value array for one FMI type. With `place`
+    (kind, offset, storage) from an OutputArena, `published` is that storage: the values
+    the other components and the recorder see, copied from `values` by `publish()`."""
 
     def __init__(self, type_name: str, names: list[str], variables: dict[str, Variable], place=None):
         kind, offset, storage = place or (None, None, None)
@@ -118,12 +129,15 @@ class IOBlock:
         n = len(names)
         self.n = n
         self.vr = (fmi2ValueReference * n)(*[variables[k].vr for k in names])
-        if storage is None:
+        if type_name == "String":     # read through fmpy, kept as Python strings
+            self.values, self.array = None, np.full(n, "", dtype=object)
+        else:
             self.values = (C_TYPES[type_name] * n)()
             self.array = np.ctypeslib.as_array(self.values) if n else np.zeros(0)
-        else:
-            self.values = (C_TYPES[type_name] * n).from_buffer(storage)
-            self.array = storage
+        self.published = storage
+        # a ctypes view of the published values: inputs copy from it as Python numbers
+        self.published_values = (None if storage is None or type_name == "String"
+                                 else (C_TYPES[type_name] * n).from_buffer(storage))
         self.index = {k: i for i, k in enumerate(names)}
 
 
@@ -132,8 +146,8 @@ class OutputArena:
     fetched outputs of every component, so that the recorder copies a row with one numpy
     assignment per type, not one per component and type (it samples every step)."""
 
-    KIND = {"Real": "real", "Integer": "int", "Boolean": "int"}
-    DTYPE = {"real": np.float64, "int": np.dtype(ctypes.c_int)}
+    KIND = {"Real": "real", "Integer": "int", "Boolean": "int", "String": "str"}
+    DTYPE = {"real": np.float64, "int": np.dtype(ctypes.c_int), "str": np.dtype(object)}
 
     def __init__(self, counts: dict[str, int]):
         sizes = {kind: 0 for kind in self.DTYPE}
@@ -141,6 +155,10 @@ class OutputArena:
             sizes[self.KIND[type_name]] += n
         self.arrays = {kind: np.zeros(n, self.DTYPE[kind]) for kind, n in sizes.items()}
         self._used = {kind: 0 for kind in self.DTYPE}
+
+    def snapshot(self) -> list[bytes]:
+        """The published values, for telling whether they changed."""
+        return [a.tobytes() if a.dtype != object else repr(a.tolist()).encode() for a in self.arrays.values()]
 
     def take(self, type_name: str, n: int) -> tuple[str, int, np.ndarray]:
         """(kind, offset, storage) of the next n values of an FMI type."""
@@ -245,7 +263,7 @@ class Component:
     def by_type(self, names: list[str]) -> dict[str, list[str]]:
         """The variables `names` grouped by the FMI type they are exchanged as."""
         groups = {}
-        for t in ("Real", "Integer", "Boolean"):
+        for t in ("Real", "Integer", "Boolean", "String"):
             sel = [k for k in names if self.variables[k].type in ((t, "Enumeration") if t == "Integer" else (t,))]
             if sel:
                 groups[t] = sel
@@ -265,7 +283,10 @@ class Component:
         self._setters = [(self._bare_function(f"fmi2Set{t}"), c, b.vr, ctypes.c_size_t(b.n), b.values, t)
                          for t, b in self.inputs.items()]
         self._getters = [(self._bare_function(f"fmi2Get{t}"), c, b.vr, ctypes.c_size_t(b.n), b.values, t)
-                         for t, b in self.outputs.items()]
+                         for t, b in self.outputs.items() if t != "String"]
+        self._strings = self.outputs.get("String")     # recorded String outputs: fmpy's (slow) path
+        self._publish = [(b.published, b.array) for t, b in self.outputs.items()
+                         if t != "String" and b.published is not None and b.n]
         self._raw_do_step = self._bare_function("fmi2DoStep")   # (c, fmi2Real, fmi2Real, fmi2Boolean)
         self._step_size, self._step_c = None, None
         self._c = c
@@ -289,11 +310,41 @@ class Component:
         if step != self._step_size:     # a component mostly repeats its step size
             self._step_size, self._step_c = step, fmi2Real(step)
         status = self._raw_do_step(self._c, fmi2Real(time), self._step_c, 1)
+        if status == 2:
+            raise self._discarded(time)
         if status > 1:
             raise self._failed("fmi2DoStep", status, time)
 
+    def _discarded(self, time: float) -> StepDiscarded:
+        """FMI 2.0, 4.2.3: after fmi2Discard the master asks whether the FMU wants to end the
+        simulation and how far it got. An FMU that cannot answer has not asked to end."""
+        from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
+        try:
+            terminated = bool(self.fmu.getBooleanStatus(fmi2Terminated))
+        except Exception:
+            terminated = False
+        try:
+            last = float(self.fmu.getRealStatus(fmi2LastSuccessfulTime))
+        except Exception:
+            last = None
+        return StepDiscarded(self.name, time, list(self.log), terminated, last)
+
     def pull_outputs(self, time: float) -> None:
+        """Read the outputs into this component's own buffers (not yet visible to others)."""
         for fn, c, vr, n, values, t in self._getters:
             status = fn(c, vr, n, values)
             if status > 1:
                 raise self._failed(f"fmi2Get{t}", status, time)
+        if self._strings is not None:
+            b = self._strings
+            values = self.call("fmi2GetString", self.fmu.getString, list(b.vr), time=time)
+            b.array = np.array([v.decode("utf-8", "replace") if isinstance(v, bytes) else v for v in values],
+                               dtype=object)
+
+    def publish(self) -> None:
+        """Make the outputs last read visible: the other components' inputs and the recorder
+        read the arena."""
+        for published, own in self._publish:
+            published[:] = own
+        if self._strings is not None and self._strings.published is not None:
+            self._strings.published[:] = self._strings.array

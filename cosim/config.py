@@ -2,7 +2,8 @@
 
 A system file describes the test stand: which FMU fills each component slot,
 each slot's step, the step order, the connections (input = output) and default
-parameters. A scenario file names a system file and adds the run: start, stop,
+parameters (or an SSP 1.0 .ssp archive / .ssd file instead: cosim.ssp reads it
+into the same). A scenario file names a system file and adds the run: start, stop,
 base step, coupling, parameters, recorded variables and scenario events. It can
 override any slot, so swapping an FMU is one line:
 
@@ -63,7 +64,6 @@ class Scenario:
     description: str
     system_path: Path | None
     components: dict[str, ComponentSpec]        # in step order
-    init_order: list[str]
     connections: list[Connection]
     parameters: dict[tuple[str, str], tuple[Any, tuple[str, str]]]   # (comp, var) -> (value, (file, key))
     start: float
@@ -164,22 +164,25 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     doc.check_keys({"scenario", "components", "connections", "parameters", "events", "metrics"})
     sc = doc.table("scenario")
     sc.check_keys({"name", "description", "system", "start", "stop", "step", "coupling", "seed", "record",
-                   "record_every", "order", "init_order", "metrics_from"})
+                   "record_every", "order", "metrics_from"})
 
     components: dict[str, ComponentSpec] = {}
     connections: dict[tuple[str, str], Connection] = {}
     parameters: dict[tuple[str, str], tuple[Any, str]] = {}
     order: list[str] | None = None
-    init_order: list[str] | None = None
     system_path = None
     if "system" in sc.data:
         system_path = (path.parent / sc.get("system", str, what="a path to a system file")).resolve()
+    if system_path is not None and system_path.suffix.lower() in (".ssp", ".ssd"):
+        # an SSP 1.0 system structure, archived or unzipped: cosim/ssp.py reads it
+        from .ssp import read_system
+        order = read_system(system_path, components, connections, parameters)
+    elif system_path is not None:
         sysdoc = _Table(_load_toml(system_path, "system"), system_path)
         sysdoc.check_keys({"system", "components", "connections", "parameters"})
         st = sysdoc.table("system")
-        st.check_keys({"name", "description", "order", "init_order"})
+        st.check_keys({"name", "description", "order"})
         order = _name_list(st, "order")
-        init_order = _name_list(st, "init_order")
         _read_components(sysdoc.table("components"), components)
         _read_connections(sysdoc.table("connections"), connections)
         _read_parameters(sysdoc.table("parameters"), parameters)
@@ -191,16 +194,13 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         # components the scenario adds to a system step first: they are typically
         # signal sources and controllers, which should precede the plant
         order = [c for c in components if c not in order] + [c for c in order if c in components]
-    init_order = _name_list(sc, "init_order") or init_order or list(reversed(order))
     if not components:
         raise ScenarioError(path, "components", "no components: name a system file or list components")
-    for key, names in (("order", order), ("init_order", init_order)):
-        src = sc if key in sc.data else None
-        missing = [c for c in components if c not in names]
-        extra = [c for c in names if c not in components]
-        if missing or extra or len(set(names)) != len(names):
-            where = src.key(key) if src else key
-            raise ScenarioError(path, where, f"must list every component once; missing {missing}, unknown {extra}")
+    missing = [c for c in components if c not in order]
+    extra = [c for c in order if c not in components]
+    if missing or extra or len(set(order)) != len(order):
+        where = sc.key("order") if "order" in sc.data else "order"
+        raise ScenarioError(path, where, f"must list every component once; missing {missing}, unknown {extra}")
     components = {c: components[c] for c in order}
 
     start = sc.get("start", float, 0.0)
@@ -241,7 +241,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
             raise ScenarioError(path, f"{comp}.{var}",
                                 f"unknown component {comp!r}; components are {', '.join(components)}")
     return Scenario(path=path, name=sc.get("name", str, path.stem), description=sc.get("description", str, ""),
-                    system_path=system_path, components=components, init_order=init_order,
+                    system_path=system_path, components=components,
                     connections=list(connections.values()), parameters=parameters, start=start, stop=stop,
                     step=step, coupling=coupling, seed=sc.get("seed", int, 0), record=record,
                     record_every=record_every, events=events, metrics=metrics,

@@ -24,6 +24,7 @@ class Link:
     dst_index: int
     src_block: object    # IOBlock of the source's outputs
     src_index: int
+    src_component: str
 
 
 def _value_fits(var_type: str, value) -> bool:
@@ -94,9 +95,7 @@ def check_fit(scenario: Scenario, components: dict[str, Component]) -> list[str]
 
     for r in scenario.record or []:
         comp, name = r.split(".", 1)
-        v = var(comp, name, "recorded")
-        if v is not None and v.type == "String":
-            misfits[comp].append(f"{name!r} is a String and cannot be recorded")
+        var(comp, name, "recorded")
 
     bad = {c: m for c, m in misfits.items() if m}
     if bad:
@@ -124,5 +123,6 @@ def plan_links(scenario: Scenario, components: dict[str, Component]) -> dict[str
         dst_comp, src_comp = components[con.dst[0]], components[con.src[0]]
         t = _norm_type(dst_comp.variables[con.dst[1]].type)
         dst_block, src_block = dst_comp.inputs[t], src_comp.outputs[t]
-        links[con.dst[0]].append(Link(dst_block, dst_block.index[con.dst[1]], src_block, src_block.index[con.src[1]]))
+        links[con.dst[0]].append(Link(dst_block, dst_block.index[con.dst[1]], src_block, src_block.index[con.src[1]],
+                                      con.src[0]))
     return links

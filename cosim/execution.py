@@ -1,30 +1,46 @@
 """The master algorithm: fixed base step, a step multiple per component,
-Gauss-Seidel or Jacobi coupling.
+Gauss-Seidel or Jacobi coupling, causal across rates.
 
-At base tick n (time t_n = start + n h) every component whose multiple k
-divides n steps from t_n to t_n + k h; its inputs are held over the step.
+Time: base tick n is t_n = start + n h. A component with step multiple k steps
+from t_n to t_n + k h at every tick n divisible by k; stop - start is a whole
+number of every component's steps.
+
+Visibility (what holds in both couplings): an output becomes visible at the
+time it refers to. The outputs a component reads after its step from t_n to
+t_n + k h are published (made visible to the other components and to the
+recorder) at tick n + k, before anything steps there. A component stepping
+from t therefore gets, for each input, the producer's last output at or before
+t: sample-and-hold across rates, never a value from a producer's future.
+* Jacobi: every due component takes its inputs from what is visible at t_n.
 * Gauss-Seidel: due components step one after another in the system's order;
-  each takes its inputs from the newest outputs, including those of components
-  that already stepped this tick (put sensors and controllers before the plant).
-* Jacobi: all due components take their inputs from the outputs at t_n, then
-  all step.
-Connected inputs are set (fmi2Set*) only when they may have changed, i.e. after
-a component that feeds them has stepped: FMI inputs keep their value until set
-again. A 1 ms arm fed by 2 ms controllers is set every other tick.
-Initialisation: the components leave initialisation mode one by one in
-`init_order` (default: the reverse of the step order), each after its
-inputs were set from the outputs known so far, so the plant's initial state
-reaches the controllers before they compute their first outputs.
+  a component also gets the fresh outputs (at t_n + k h) of the components
+  before it that step over the same interval [t_n, t_n + k h], i.e. those
+  with the same step multiple. Across different steps it is Jacobi.
+Connected inputs are set (fmi2Set*) only when they may have changed, i.e.
+after a component that feeds them published or stepped: FMI inputs keep their
+value until set again.
+
+Initialisation (FMI 2.0, 4.2.4): every component enters Initialization Mode;
+the initial outputs are propagated along the connections, sweep after sweep,
+until a whole sweep changes no visible value; then every component exits.
+The result of a settled propagation does not depend on the components' order.
+
+Results: row n holds the values visible at t_n.
+
+End of a run: stop reached, an FMU error, an interrupt, or an FMU asking to
+end the simulation (fmi2DoStep returns fmi2Discard and fmi2Terminated is
+true, FMI 2.0, 4.2.3). The last is a normal end: the tick it happened in is
+finished, and the run is complete up to the last base tick the terminating
+component reached. Any other discard is an error.
 """
 from __future__ import annotations
 
-import collections
 import math
 import time as wallclock
 from dataclasses import dataclass, field
 from functools import reduce
 
-from .components import Component, FMUError, OutputArena
+from .components import Component, FMUError, OutputArena, StepDiscarded
 from .config import Scenario, ScenarioError
 from .connections import check_fit, plan_links
 from .manipulators import EventSchedule
@@ -40,6 +56,7 @@ class RunOutcome:
     simulated: float = 0.0     # s of simulated time
     error: FMUError | None = None
     interrupted: bool = False
+    terminated: dict | None = None   # {"component", "time"}: an FMU asked to end the simulation
     warnings: list[str] = field(default_factory=list)
 
     @property
@@ -62,15 +79,31 @@ class Master:
             except Exception as e:
                 raise ScenarioError(*spec.source, f"cannot read {spec.fmu.name}: {e}") from None
         self.warnings = check_fit(scenario, self.components)
+        self.multiples = self._step_multiples()
         self.columns = self._recorded_columns()
         self._setup_time = wallclock.perf_counter() - t0
         self._ready = False
+
+    def _step_multiples(self) -> dict[str, int]:
+        sc = self.sc
+        multiples = {name: sc.step_multiple(name) for name in self.components}
+        for name, k in multiples.items():
+            if sc.n_steps % k:
+                spec = sc.components[name]
+                raise ScenarioError(sc.path, f"components.{name}.step",
+                                    f"stop - start = {sc.stop - sc.start:g} s is not a whole number of "
+                                    f"{name}'s steps of {spec.step} s")
+        period = reduce(math.lcm, multiples.values(), 1)
+        if period > 1_000_000:
+            raise ScenarioError(sc.path, "components", f"step multiples {multiples} repeat only every "
+                                                         f"{period} base steps; choose commensurate steps")
+        return multiples
 
     def _recorded_columns(self) -> list[tuple[str, str]]:
         if self.sc.record is not None:
             return [tuple(r.split(".", 1)) for r in self.sc.record]
         return [(c, v.name) for c, comp in self.components.items() for v in comp.variables.values()
-                if v.causality == "output" and v.type in ("Real", "Integer", "Boolean", "Enumeration")]
+                if v.causality == "output" and v.type in ("Real", "Integer", "Boolean", "Enumeration", "String")]
 
     # -- set-up -----------------------------------------------------------------------
     def initialize(self) -> None:
@@ -81,6 +114,20 @@ class Master:
             c.setup_experiment(sc.start, sc.stop)
         for (cname, var), (value, _) in sc.parameters.items():
             comps[cname].set_value(var, value)
+        self._prepare_io()
+        for c in comps.values():
+            c.enter_initialization()
+        self._propagate_initial_values()
+        for name, c in comps.items():
+            c.exit_initialization()
+        for c in comps.values():      # an FMU may still change its outputs on leaving initialisation
+            c.pull_outputs(sc.start)
+            c.publish()
+        self._setup_time += wallclock.perf_counter() - t0
+        self._ready = True
+
+    def _prepare_io(self) -> None:
+        sc, comps = self.sc, self.components
         inputs = {c: [] for c in comps}
         fetched = {c: [] for c in comps}
         for con in sc.connections:
@@ -90,29 +137,46 @@ class Master:
         for cname, var in self.columns:
             if var not in fetched[cname]:
                 fetched[cname].append(var)
-        counts = collections.Counter()
+        counts: dict[str, int] = {}
         for name, c in comps.items():
             # in value-reference order: an FMU that declares its inputs (outputs) together
             # then gets one run of references per call, which ours read with one slice
             for names in (inputs[name], fetched[name]):
                 names.sort(key=lambda var, c=c: c.variables[var].vr)
-            counts.update({t: len(sel) for t, sel in c.by_type(fetched[name]).items()})
+            for t, sel in c.by_type(fetched[name]).items():
+                counts[t] = counts.get(t, 0) + len(sel)
         self.arena = OutputArena(counts)
         for name, c in comps.items():
             c.prepare_io(inputs[name], fetched[name], self.arena)
         self.links = plan_links(sc, comps)
-        self._copies = {name: _copy_list(self.links[name]) for name in comps}
+        self._copies = {name: [(l.dst_block.values, l.dst_index,
+                                l.src_block.values if self._is_fresh(l, name) else l.src_block.published_values,
+                                l.src_index) for l in self.links[name]] for name in comps}
+        self._init_copies = {name: [(l.dst_block.values, l.dst_index, l.src_block.published_values, l.src_index)
+                                    for l in self.links[name]] for name in comps}
 
+    def _propagate_initial_values(self) -> None:
+        """Set inputs from the visible initial outputs and read the outputs again, sweep after
+        sweep, until a sweep changes nothing. An acyclic system settles in at most one sweep
+        per component plus one that confirms it."""
+        comps = self.components
         for c in comps.values():
-            c.enter_initialization()
-        for name in sc.init_order:
-            c = comps[name]
-            _copy(self._copies[name])
-            c.push_inputs(sc.start)
-            c.exit_initialization()
-            c.pull_outputs(sc.start)
-        self._setup_time += wallclock.perf_counter() - t0
-        self._ready = True
+            c.pull_outputs(self.sc.start)
+            c.publish()
+        limit = len(comps) + 1
+        for sweep in range(limit):
+            before = self.arena.snapshot()
+            for name, c in comps.items():
+                _copy(self._init_copies[name])
+                c.push_inputs(self.sc.start)
+                c.pull_outputs(self.sc.start)
+                c.publish()
+            if self.arena.snapshot() == before:
+                self.init_sweeps = sweep + 1
+                return
+        self.init_sweeps = limit
+        self.warnings.append(f"initial values still changed after {limit} propagation sweeps (an algebraic "
+                             "loop through the initial outputs?); the simulation starts from the last sweep")
 
     # -- the loop -----------------------------------------------------------------------
     def run(self, progress=None) -> tuple[RunOutcome, Recorder]:
@@ -120,15 +184,13 @@ class Master:
         if not self._ready:
             self.initialize()
         sc = self.sc
-        h, n_steps = sc.step, sc.n_steps
-        recorder = Recorder(self.arena, self.components, self.columns, sc.start, h, n_steps, sc.record_every)
-        recorder.sample()
+        h, n_steps, every = sc.step, sc.n_steps, sc.record_every
+        recorder = Recorder(self.arena, self.components, self.columns, sc.start, h, n_steps, every)
         events = EventSchedule(sc.events, sc.start, h)
         self.events = events
         schedule = self._schedule()
         period = len(schedule)
         jacobi = sc.coupling == "jacobi"
-        every = sc.record_every
         event_ticks = set(events.ticks)
         comps = self.components
         # stale[i]: component i's inputs may differ from what it was last given
@@ -137,47 +199,64 @@ class Master:
         outcome = RunOutcome(False, sc.start, 0.0, self._setup_time, warnings=list(self.warnings))
         t_wall = wallclock.perf_counter()
         n = 0
+        due: tuple = ()
+        stopper = None        # the component that asked to end the simulation
         try:
             for n in range(n_steps):
                 t = sc.start + n * h
+                due = schedule[n % period]
+                if n:
+                    for c, copies, dt, i, fed, fed_fresh in due:      # their steps ended at t_n
+                        c.publish()
+                        for j in fed:
+                            stale[j] = True
+                if n % every == 0:
+                    recorder.sample()
                 if n in event_ticks:
                     events.apply(n, t, comps)   # events set unconnected inputs only (connections.check_fit)
-                due = schedule[n % period]
                 if jacobi:
-                    pushing = [stale[i] for _, _, _, i, _ in due]
-                    for (c, copies, dt, i, fed), push in zip(due, pushing):
-                        if push:
+                    for c, copies, dt, i, fed, fed_fresh in due:
+                        if stale[i]:
                             _copy(copies)
-                    for (c, copies, dt, i, fed), push in zip(due, pushing):
-                        if push:
                             c.push_inputs(t)
                             stale[i] = False
                         c.do_step(t, dt)
-                    for c, copies, dt, i, fed in due:
+                    for c, copies, dt, i, fed, fed_fresh in due:
                         c.pull_outputs(t + dt)
-                        for j in fed:
-                            stale[j] = True
                 else:
-                    for c, copies, dt, i, fed in due:
+                    for c, copies, dt, i, fed, fed_fresh in due:
                         if stale[i]:
                             _copy(copies)
                             c.push_inputs(t)
                             stale[i] = False
                         c.do_step(t, dt)
                         c.pull_outputs(t + dt)
-                        for j in fed:
+                        for j in fed_fresh:
                             stale[j] = True
-                if (n + 1) % every == 0:
-                    recorder.sample()
                 if progress is not None and n % 1000 == 999:
                     progress(1000)
             else:
                 n = n_steps
             outcome.complete = True
+        except StepDiscarded as e:
+            if e.terminated:
+                try:
+                    n, stopper = self._finish_terminated_tick(e, n, due), self.components[e.component]
+                    outcome.complete = True
+                    outcome.terminated = {"component": e.component, "time": sc.start + n * h,
+                                          "last_successful_time": e.last_time}
+                except FMUError as e2:
+                    outcome.error = e2
+            else:
+                outcome.error = e
         except FMUError as e:
             outcome.error = e
         except KeyboardInterrupt:
             outcome.interrupted = True
+        if outcome.complete and n % every == 0 and recorder.rows == n // every:   # the row at the end time
+            for c in self._ending_at(n, stopper):
+                c.publish()
+            recorder.sample()
         outcome.wall_time = wallclock.perf_counter() - t_wall
         outcome.time_reached = sc.start + n * h   # every component has stepped at least this far
         outcome.simulated = outcome.time_reached - sc.start
@@ -185,27 +264,61 @@ class Master:
             progress(None)
         return outcome, recorder
 
+    def _finish_terminated_tick(self, e: StepDiscarded, n: int, due: tuple) -> int:
+        """A component asked to end the simulation during tick n: the other due components finish
+        their steps from t_n; the run ends at t_{n+1} if the terminating component got that far
+        (its outputs are then read at its last successful time), else at t_n. Returns the end tick."""
+        sc, h = self.sc, self.sc.step
+        t = sc.start + n * h
+        stopper = self.components[e.component]
+        reached = e.last_time is not None and e.last_time >= t + h - 1e-9 * max(1.0, abs(t))
+        after = False                     # due components after the stopper have not stepped yet
+        for c, copies, dt, i, fed, fed_fresh in due:
+            if c is stopper:
+                after = True
+                if reached:
+                    c.pull_outputs(e.last_time)
+                continue
+            if after:
+                _copy(copies)
+                c.push_inputs(t)
+                c.do_step(t, dt)
+            c.pull_outputs(t + dt)
+        return n + 1 if reached else n
+
+    def _ending_at(self, n: int, stopper: Component | None = None) -> list[Component]:
+        """The components whose last step ends at tick n (n > 0), and one that ended the run there."""
+        if n == 0:
+            return []
+        return [c for name, c in self.components.items() if n % self.multiples[name] == 0 or c is stopper]
+
     def _schedule(self) -> list[tuple]:
         """Due components for each tick modulo the least common multiple of the step multiples:
-        (component, copies, step, index, indices of the components its outputs feed)."""
-        multiples = {name: self.sc.step_multiple(name) for name in self.components}
+        (component, copies, step, index, indices of the components its published outputs feed,
+        indices of those that take its fresh outputs in Gauss-Seidel)."""
+        multiples = self.multiples
         period = reduce(math.lcm, multiples.values(), 1)
-        if period > 1_000_000:
-            raise ScenarioError(self.sc.path, "components", f"step multiples {multiples} repeat only every "
-                                                              f"{period} base steps; choose commensurate steps")
         index = {name: i for i, name in enumerate(self.components)}
         fed = {name: tuple(sorted({index[con.dst[0]] for con in self.sc.connections if con.src[0] == name}))
                for name in self.components}
-        return [tuple((self.components[name], self._copies[name], k * self.sc.step, index[name], fed[name])
+        fresh = {name: tuple(sorted({index[l.src_component] for l in links if self._is_fresh(l, name)}))
+                 for name, links in self.links.items()}
+        fed_fresh = {name: tuple(j for j, consumer in enumerate(self.components) if index[name] in fresh[consumer])
+                     for name in self.components}
+        return [tuple((self.components[name], self._copies[name], k * self.sc.step, index[name], fed[name],
+                       fed_fresh[name])
                       for name, k in multiples.items() if r % k == 0) for r in range(period)]
+
+    def _is_fresh(self, link, consumer: str) -> bool:
+        """Gauss-Seidel: the consumer takes the producer's output of this very step (same interval,
+        producer first in the order) instead of the visible one."""
+        order = list(self.components)
+        return (self.sc.coupling == "gauss-seidel" and self.multiples[link.src_component] == self.multiples[consumer]
+                and order.index(link.src_component) < order.index(consumer))
 
     def close(self, fatal_component: str | None = None) -> None:
         for name, c in self.components.items():
             c.terminate_and_free(fatal=(name == fatal_component))
-
-
-def _copy_list(links) -> list[tuple]:
-    return [(l.dst_block.values, l.dst_index, l.src_block.values, l.src_index) for l in links]
 
 
 def _copy(copies) -> None:

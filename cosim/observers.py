@@ -49,9 +49,12 @@ class Recorder:
         return self.start + np.arange(self.rows) * self.every * self.step
 
     def result(self) -> np.ndarray:
-        """Structured array: `time` then one float64 field per recorded variable."""
+        """Structured array: `time` then one field per recorded variable, float64 (Real, Integer,
+        Boolean) or object (String: Python str)."""
         names = ["time"] + [f"{c}.{v}" for c, v in self.columns]
-        out = np.empty(self.rows, dtype=[(n, np.float64) for n in names])
+        kinds = [np.float64] + [object if self._tables[self._where[cv][0]][1].dtype == object else np.float64
+                                for cv in self.columns]
+        out = np.empty(self.rows, dtype=list(zip(names, kinds)))
         out["time"] = self.times
         for (c, v), name in zip(self.columns, names[1:]):
             b, j = self._where[(c, v)]
@@ -64,7 +67,15 @@ def write_csv(path: Path, result: np.ndarray) -> None:
     fmpy.util.read_csv reads back; %.17g so that doubles round-trip exactly, and
     numpy does the formatting in bulk."""
     names = result.dtype.names
-    table = np.column_stack([result[n] for n in names]) if len(result) else np.zeros((0, len(names)))
+    strings = [n for n in names if result.dtype[n] == object]
     with open(path, "w") as f:
         f.write(",".join(f'"{n}"' for n in names) + "\n")
-        np.savetxt(f, table, delimiter=",", fmt="%.17g")
+        if not strings:
+            table = np.column_stack([result[n] for n in names]) if len(result) else np.zeros((0, len(names)))
+            np.savetxt(f, table, delimiter=",", fmt="%.17g")
+            return
+        # String columns quoted, an inner quote doubled (RFC 4180)
+        cols = [np.char.add(np.char.add('"', np.char.replace(result[n].astype(str), '"', '""')), '"')
+                if n in strings else np.char.mod("%.17g", result[n]) for n in names]
+        for row in zip(*cols):
+            f.write(",".join(row) + "\n")

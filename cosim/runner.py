@@ -76,6 +76,8 @@ def make_summary(scenario, master: Master, outcome: RunOutcome, result) -> dict:
         "components": {name: {"fmu": str(spec.fmu), "sha256": file_sha256(spec.fmu),
                               "step": scenario.step * scenario.step_multiple(name)}
                        for name, spec in scenario.components.items()},
+        "terminated": outcome.terminated,      # an FMU asked to end the run: {component, time, ...}
+        "initial_value_sweeps": getattr(master, "init_sweeps", None),
         "warnings": outcome.warnings,
         "events_applied": getattr(getattr(master, "events", None), "applied", []),
         "error": None,

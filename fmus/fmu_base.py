@@ -2,13 +2,24 @@
 model description that passes `fmpy validate`.
 
 An adapter lists its ports (name, causality, start value, SI unit, description)
-and implements `setup()` (build the model from the parameters, at the end of
-initialisation) and `step(t, dt)` (advance and publish outputs). This base
-takes care of what pythonfmu 0.7 leaves out or does slowly:
+and implements `setup()` (build the model from the parameters and publish the
+initial outputs that depend on parameters only), `initial_outputs()` (publish
+the initial outputs that depend on the inputs named in `initial_inputs`) and
+`step(t, dt)` (advance and publish outputs). This base takes care of what
+pythonfmu 0.7 leaves out or does slowly:
 
+* outputs in Initialization Mode (FMI 2.0, 4.2.4): a master may read the
+  outputs between fmi2EnterInitializationMode and fmi2ExitInitializationMode,
+  after setting parameters and inputs. The first read after a change
+  (re)builds the model (`setup`, if a parameter changed) and recomputes the
+  outputs from the inputs set so far (`initial_outputs`); exit does the same,
+  so the state the first step starts from never depends on how often or in
+  which order a master read and set values before;
 * units: each Real port carries a `unit` backed by a <UnitDefinitions> entry;
-* ModelStructure/InitialUnknowns: outputs are `initial="calculated"`, so they
-  are listed there (pythonfmu omits the element, which fmpy rejects);
+* a truthful ModelStructure: outputs change only in fmi2DoStep, so no output
+  has direct feedthrough (`<Outputs>`: dependencies=""); in Initialization
+  Mode an output depends on the parameters and on `initial_inputs`
+  (`<InitialUnknowns>`, which pythonfmu omits and fmpy requires);
 * value access: values live in one list indexed by value reference, read and
   written without pythonfmu's per-variable getter closures (several us per
   call, paid on every communication step);
@@ -105,6 +116,7 @@ class PortSlave(Fmi2Slave):
     """pythonfmu slave driven by a declared port list (see module docstring)."""
 
     ports: ClassVar[Sequence[Port]] = ()
+    initial_inputs: ClassVar[Sequence[str]] = ()   # inputs the initial outputs depend on
     default_step: ClassVar[float] = 1e-3
     author = "exocosim"
     license = "MIT"
@@ -122,6 +134,10 @@ class PortSlave(Fmi2Slave):
         self._changed: set[int] = set()
         self._reads, self._writes = _Request(), _Request(excluded=self._parameters)
         self._initialized = False
+        self._inputs = frozenset(i for i, p in enumerate(self.ports) if p.causality == "input")
+        self._in_init_mode = False
+        self._stale_model = True       # a parameter changed since setup() (or it never ran)
+        self._stale_outputs = True     # an input changed since initial_outputs()
         self.time = 0.0
         self.default_experiment = DefaultExperiment(start_time=0.0, step_size=self.default_step)
         for i, port in enumerate(self.ports):
@@ -171,13 +187,20 @@ class PortSlave(Fmi2Slave):
                                  "it can only be set before initialisation")
             if vr in self._tunable:
                 self._changed.add(vr)
+        elif vr in self._parameters:
+            self._stale_model = True
+        elif vr in self._inputs:
+            self._stale_outputs = True
         self.values[vr] = value
 
     def _set_many(self, vrs, values):
         w = self._writes
         if vrs != w.vrs:
             w.learn(vrs)
-        if w.run is not None:          # inputs only, consecutive references: one slice
+        if not self._initialized:      # before the first step: track what the initial values depend on
+            for vr, x in zip(vrs, values):
+                self._set(vr, x)
+        elif w.run is not None:        # inputs only, consecutive references: one slice
             self.values[w.run] = values
         elif self._parameters.isdisjoint(vrs):
             v = self.values
@@ -188,6 +211,8 @@ class PortSlave(Fmi2Slave):
                 self._set(vr, x)
 
     def get_real(self, vrs):
+        if self._in_init_mode:
+            self._refresh_initial()
         r = self._reads
         if vrs != r.vrs:
             r.learn(vrs)
@@ -195,6 +220,8 @@ class PortSlave(Fmi2Slave):
         return v[r.run] if r.run is not None else [v[vr] for vr in vrs]
 
     def get_integer(self, vrs):
+        if self._in_init_mode:
+            self._refresh_initial()
         v = self.values
         return [v[vr] for vr in vrs]
 
@@ -216,9 +243,22 @@ class PortSlave(Fmi2Slave):
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
         self.time = start_time
 
+    def enter_initialization_mode(self):
+        self._in_init_mode = True
+
     def exit_initialization_mode(self):
-        self._guarded("initialisation", self.setup)
+        self._refresh_initial()
+        self._in_init_mode = False
         self._initialized = True
+
+    def _refresh_initial(self) -> None:
+        """Bring the initial outputs up to date with the parameters and inputs set so far."""
+        if self._stale_model:
+            self._guarded("initialisation", self.setup)
+            self._stale_model, self._stale_outputs = False, True
+        if self._stale_outputs:
+            self._guarded("initialisation", self.initial_outputs)
+            self._stale_outputs = False
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         self.time = current_time
@@ -246,7 +286,13 @@ class PortSlave(Fmi2Slave):
 
     # -- to implement ---------------------------------------------------------------
     def setup(self) -> None:
-        """Build the model from the parameter values."""
+        """Build the model from the parameter values; publish the outputs that depend on them only.
+        May run more than once in Initialization Mode (after a parameter changed)."""
+
+    def initial_outputs(self) -> None:
+        """Publish the initial outputs that depend on the inputs in `initial_inputs`, at self.time.
+        Runs after setup() and again after an input changed, in Initialization Mode: it must not
+        advance the model's state."""
 
     def on_tunable_change(self, names: set[str]) -> None:
         """React to tunable parameters changed since the last step."""
@@ -275,9 +321,18 @@ class PortSlave(Fmi2Slave):
         structure = root.find("ModelStructure")
         outputs = structure.find("Outputs")
         if outputs is not None:
+            index = {sv.get("name"): str(k) for k, sv in enumerate(root.find("ModelVariables"), start=1)}
+            unknown_inputs = [n for n in self.initial_inputs if by_name.get(n) is None or
+                              by_name[n].causality != "input"]
+            if unknown_inputs:
+                raise ValueError(f"{type(self).__name__}.initial_inputs: {unknown_inputs} are not input ports")
+            knowns = [index[p.name] for p in self.ports if p.causality == "parameter"]
+            knowns += [index[n] for n in self.initial_inputs]
             initial = SubElement(structure, "InitialUnknowns")
             for unknown in outputs:
-                SubElement(initial, "Unknown", index=unknown.get("index"))
+                unknown.set("dependencies", "")       # outputs change in fmi2DoStep only
+                SubElement(initial, "Unknown", index=unknown.get("index"),
+                           dependencies=" ".join(sorted(knowns, key=int)))
         return root
 
 

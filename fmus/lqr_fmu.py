@@ -28,6 +28,7 @@ class Lqr(PortSlave):
         output("phi2_op", "rad", "operating-point forearm angle"),
         output("spectral_radius", "1", "largest closed-loop eigenvalue magnitude of the design (< 1: stable)"),
     )
+    initial_inputs = ("phi1", "phi2", "dphi1", "dphi2")
 
     def setup(self):
         v, i = self.values, self.idx
@@ -37,9 +38,11 @@ class Lqr(PortSlave):
         v[i.phi1_op], v[i.phi2_op] = design.x_op[0], design.x_op[1]
         v[i.spectral_radius] = float(max(abs(design.closed_loop_eigenvalues)))
         self._in = (i.phi1, i.phi2, i.dphi1, i.dphi2)
-        self._step_outputs()
         self._sample_period = v[i.sample_period]   # fixed parameter
         self._warned = False
+
+    def initial_outputs(self):
+        self._step_outputs()
 
     def _step_outputs(self):
         v = self.values

@@ -29,6 +29,7 @@ class Muscles(PortSlave):
         output("eps_biceps", "1", "biceps contraction (L0 - L)/L0"),
         output("eps_triceps", "1", "triceps contraction (L0 - L)/L0"),
     )
+    initial_inputs = ("theta_elbow",)
 
     def setup(self):
         v, i = self.values, self.idx
@@ -42,7 +43,9 @@ class Muscles(PortSlave):
                                replace(valve, p=min(v[i.p_biceps_0], valve.p_max)),
                                replace(valve, p=min(v[i.p_triceps_0], valve.p_max)))
         self._write = self.output_writer(PairOutputs._fields)
-        self._publish(v[i.theta_elbow])
+
+    def initial_outputs(self):
+        self._publish(self.value("theta_elbow"))
 
     def _publish(self, theta):
         self._write(self.pair.loads(theta, self.pair.valve_biceps.p, self.pair.valve_triceps.p))

@@ -45,6 +45,7 @@ class Task(PortSlave):
         output("M2_des", "N.m", "elbow torque the muscles are asked for"),
         output("M1_meas", "N.m", "shoulder torque as the stand measures it: M1 plus sensor noise"),
     )
+    initial_inputs = ("phi1", "phi2", "dphi1", "dphi2")
 
     def setup(self):
         v, i = self.values, self.idx
@@ -59,7 +60,12 @@ class Task(PortSlave):
         self._write = self.output_writer(TaskOutputs._fields)
         self._in = (i.phi1, i.phi2, i.dphi1, i.dphi2)
         self.noise = GaussianNoise(v[i.M1_noise_std], v[i.seed])
-        self._outputs(self.control.step(self.time, 0.0, *[v[k] for k in self._in]))
+        self._noise_0 = self.noise.sample()    # the initial reading's noise, however often it is recomputed
+
+    def initial_outputs(self):
+        o = self.control.step(self.time, 0.0, *[self.values[k] for k in self._in])   # dt = 0: no state change
+        self._write(o)
+        self.values[self.idx.M1_meas] = o.M1 + self._noise_0
 
     def _outputs(self, o):
         self._write(o)

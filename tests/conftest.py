@@ -30,6 +30,37 @@ def test_fmus(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.fixture(scope="session")
+def c_test_fmus(tmp_path_factory) -> Path:
+    """The C test FMUs of tests/fmu_sources/c (Stopper.fmu), compiled with gcc; skipped without gcc."""
+    import importlib.util
+    import shutil
+    if shutil.which("gcc") is None:
+        pytest.skip("gcc not found: the C test FMUs cannot be built")
+    spec = importlib.util.spec_from_file_location("build_c_fmus", FMU_SOURCES / "c" / "build_c_fmus.py")
+    build_c_fmus = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(build_c_fmus)
+    out = tmp_path_factory.mktemp("c_test_fmus")
+    build_c_fmus.build_stopper(out)
+    return out
+
+
 def write_toml(path: Path, text: str) -> Path:
     path.write_text(text)
     return path
+
+
+_EXIT_STATUS = 0
+
+
+def pytest_sessionfinish(session, exitstatus):
+    global _EXIT_STATUS
+    _EXIT_STATUS = int(exitstatus)
+
+
+def pytest_unconfigure(config):
+    """End the process without interpreter finalisation once pytest has reported: the suite
+    loads pythonfmu FMUs in-process, whose finalisation can corrupt the heap at exit
+    (PythonFMU issue #228; cosim.cli.exit_process does the same for the CLI)."""
+    from cosim.cli import exit_process
+    exit_process(_EXIT_STATUS)

@@ -135,3 +135,65 @@ def test_fmus_run_after_the_fmu_that_provided_the_shared_package_is_deleted(proj
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout + run.stderr[-2000:]
     assert run.stdout.split() == [w for name in order for w in (name, "ok")]
+
+
+def _in_initialization_mode(fmu_path, parameters, inputs):
+    """An fmpy FMU2Slave in Initialization Mode with `parameters` and then `inputs` set."""
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+    md = read_model_description(str(fmu_path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_path)),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="init")
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    for k, v in parameters.items():
+        fmu.setReal([vr[k]], [v])
+    fmu.enterInitializationMode()
+    for k, v in inputs.items():
+        fmu.setReal([vr[k]], [v])
+    return fmu, vr
+
+
+def test_outputs_are_calculated_in_initialization_mode(project_fmus):
+    """FMI 2.0 InitialUnknowns, read through fmpy before fmi2ExitInitializationMode: the arm's
+    pose from its start parameters; the task's servo torque from the pose it is given (the
+    static torque of the lower pose, -1.2 N*m in the paper, Sect. 8); the muscles' torque
+    from the elbow angle. Then the values after exit are the same."""
+    from models.task import lower_pose
+    from models.arm_parameters import ArmParameters
+    q = lower_pose(ArmParameters())
+    arm, vr = _in_initialization_mode(project_fmus / "Arm.fmu", {"phi1_0": q[0], "phi2_0": q[1]}, {})
+    assert arm.getReal([vr["phi1"], vr["phi2"], vr["theta_elbow"]]) == pytest.approx([q[0], q[1], q[1] - q[0]],
+                                                                                   abs=1e-12)
+    task, tvr = _in_initialization_mode(project_fmus / "Task.fmu", {},
+                                        {"phi1": q[0], "phi2": q[1], "dphi1": 0.0, "dphi2": 0.0})
+    M1 = task.getReal([tvr["M1"]])[0]
+    assert M1 == pytest.approx(-1.2, abs=0.05)
+    task.setReal([tvr["phi1"]], [q[0] + 0.01])         # a changed input changes the initial output
+    assert task.getReal([tvr["M1"]])[0] != M1
+    task.setReal([tvr["phi1"]], [q[0]])
+    muscles, mvr = _in_initialization_mode(project_fmus / "Muscles.fmu", {"p_biceps_0": 1.3552e5,
+                                                                           "p_triceps_0": 1.0e5},
+                                           {"theta_elbow": q[1] - q[0]})
+    assert muscles.getReal([mvr["M2"]])[0] == pytest.approx(2.3, abs=0.1)
+    for fmu, v, names in ((arm, vr, ["phi1", "phi2"]), (task, tvr, ["M1"]), (muscles, mvr, ["M2"])):
+        before = fmu.getReal([v[n] for n in names])
+        fmu.exitInitializationMode()
+        assert fmu.getReal([v[n] for n in names]) == before
+        fmu.terminate()
+        fmu.freeInstance()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_model_structure_is_truthful(project_fmus, name):
+    """Outputs change in fmi2DoStep only: no output depends on an input at a communication
+    point (dependencies=""); every output is an InitialUnknown, depending on parameters and
+    inputs only."""
+    md = read_model_description(str(project_fmus / f"{name}.fmu"))
+    assert md.outputs and all(u.dependencies == [] for u in md.outputs)
+    assert {u.variable.name for u in md.initialUnknowns} == {v.name for v in md.modelVariables
+                                                              if v.causality == "output"}
+    for u in md.initialUnknowns:
+        assert u.dependencies is not None
+        assert {d.causality for d in u.dependencies} <= {"parameter", "input"}

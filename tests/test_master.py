@@ -72,12 +72,16 @@ Odd  = {{ fmu = "{test_fmus}/StepClock.fmu", step = 0.007 }}
 """)
     summary, res = run_scenario(sc, None)
     assert summary["complete"] and len(res) == 71
-    r = np.arange(1, 71)
+    r = np.arange(71)
     for name, k in (("Fast", 1), ("Slow", 10), ("Odd", 7)):
-        last = k * ((r - 1) // k)                      # the tick at which it last stepped
-        assert np.allclose(res[f"{name}.t_step"][1:], last * 1e-3, atol=1e-12, rtol=0), name
-        assert np.allclose(res[f"{name}.h_step"][1:], k * 1e-3, atol=1e-15, rtol=0), name
-        assert np.array_equal(res[f"{name}.n_steps"][1:], (r - 1) // k + 1), name
+        # row r holds what is visible at t_r: the outputs of the last step that ended at or
+        # before t_r, i.e. the step from tick k (r // k - 1); before the first one ends, the
+        # initial outputs (t_step -1, h_step 0, no steps)
+        done = r // k                                   # steps ended by t_r
+        started = np.where(done > 0, k * (done - 1) * 1e-3, -1.0)
+        assert np.allclose(res[f"{name}.t_step"], started, atol=1e-12, rtol=0), name
+        assert np.allclose(res[f"{name}.h_step"], np.where(done > 0, k * 1e-3, 0.0), atol=1e-15, rtol=0), name
+        assert np.array_equal(res[f"{name}.n_steps"], done), name
 
 
 @pytest.mark.parametrize("coupling", ["gauss-seidel", "jacobi"])
@@ -98,13 +102,14 @@ Slow = {{ fmu = "{test_fmus}/StepClock.fmu", step = 0.010 }}
     summary, res = run_scenario(sc, None)
     assert summary["complete"]
     n = np.arange(70)                               # Fast's steps, at ticks n
-    # Fast steps before Slow (system order) in Gauss-Seidel, and Jacobi reads the
-    # outputs of the tick before: either way Fast at tick n sees Slow's output after
-    # its last step before tick n; at tick 0 the initial output, -1.
-    seen = np.where(n == 0, -1.0, 0.010 * ((n - 1) // 10))
+    # sample-and-hold, in either coupling: Fast stepping from t_n sees the output of Slow's
+    # last step that ended at or before t_n (the step from 10 (n // 10 - 1) ms, t_step =
+    # its start), never the step still under way; before Slow's first step ends, -1.
+    seen = np.where(n < 10, -1.0, 0.010 * (n // 10 - 1))
     assert np.allclose(res["Fast.u_seen"][1:], seen, atol=1e-12, rtol=0)
-    # set at tick 0 (first step), then once after each of Slow's 7 steps (ticks 1, 11, ..., 61)
-    assert res["Fast.n_sets"][-1] - res["Fast.n_sets"][0] == 1 + 7
+    # set at tick 0 (first step), then once after each of Slow's outputs became visible
+    # (ticks 10, 20, ..., 60)
+    assert res["Fast.n_sets"][-1] - res["Fast.n_sets"][0] == 1 + 6
 
 
 def test_fmu_error_stops_the_run_and_keeps_results(tmp_path, test_fmus):
@@ -223,3 +228,137 @@ def test_results_layout(tmp_path, test_fmus):
         assert key in s
     assert s["complete"] and s["time_reached"] == pytest.approx(2.0)
     assert len(s["components"]["A"]["sha256"]) == 64
+
+
+def test_slow_output_appears_in_the_row_of_its_own_time(tmp_path, test_fmus):
+    """x' = -x at a 0.2 s step, recorded at the 0.1 s base step: x(0.2) is in the row
+    t = 0.2 (not 0.1), and the row t = 0.3 holds it (sample-and-hold), exactly."""
+    sc = write_toml(tmp_path / "dahlquist.toml", f"""
+[scenario]
+stop = 1.0
+step = 0.1
+[components]
+Fast = {{ fmu = "{test_fmus}/LinearFirstOrder.fmu" }}
+Slow = {{ fmu = "{test_fmus}/LinearFirstOrder.fmu", step = 0.2 }}
+[connections]
+"Fast.u" = "Slow.y"
+[parameters]
+"Slow.x0" = 1.0
+"Fast.a" = 1e-3
+"""
+)
+    summary, res = run_scenario(sc, None)
+    assert summary["complete"] and len(res) == 11
+    t = res["time"]
+    held = np.exp(-0.2 * np.floor(t / 0.2 + 1e-9))     # x at the last 0.2 s point at or before t
+    assert np.allclose(res["Slow.y"], held, rtol=1e-12, atol=0)
+    # Fast integrates exactly what it was given (y' = -a y + u for a held u): over [0.1, 0.2)
+    # the value x(0) = 1, never x(0.2). Recovering u from two rows loses ~1e-16 / (a h)
+    # relative to cancellation: a = 1e-3 -> 1e-12.
+    a, h = 1e-3, 0.1
+    e = np.exp(-a * h)
+    u = (res["Fast.y"][1:] - e * res["Fast.y"][:-1]) * a / (1 - e)
+    seen = np.exp(-0.2 * np.floor(t[:-1] / 0.2 + 1e-9))
+    assert np.allclose(u, seen, rtol=1e-9, atol=0)
+
+
+CHAIN = """
+[scenario]
+stop = 0.01
+step = 0.01
+coupling = "{coupling}"
+order = {order}
+[components]
+G1 = {{ fmu = "{fmus}/FeedthroughGain.fmu" }}
+G2 = {{ fmu = "{fmus}/FeedthroughGain.fmu" }}
+G3 = {{ fmu = "{fmus}/FeedthroughGain.fmu" }}
+G4 = {{ fmu = "{fmus}/FeedthroughGain.fmu" }}
+[connections]
+"G2.u" = "G1.y"
+"G3.u" = "G2.y"
+"G4.u" = "G3.y"
+[parameters]
+"G1.u" = 1.0
+"G1.b" = 0.5
+"""
+
+
+@pytest.mark.parametrize("coupling", ["jacobi", "gauss-seidel"])
+def test_initial_outputs_propagate_in_any_order(tmp_path, test_fmus, coupling):
+    """Four gains in a chain, each output computed from its input in Initialization Mode:
+    the initial values settle along the chain whatever the components' order (FMI 2.0
+    initialisation; the old reverse-order exit gave 0 at the end of a chain out of order)."""
+    rows = {}
+    for label, order in (("forward", ["G1", "G2", "G3", "G4"]), ("backward", ["G4", "G3", "G2", "G1"])):
+        sc = write_toml(tmp_path / f"chain_{label}.toml",
+                        CHAIN.format(coupling=coupling, order=json.dumps(order), fmus=test_fmus))
+        summary, res = run_scenario(sc, None)
+        assert summary["complete"]
+        rows[label] = res[0]
+    y1 = 2.0 * 1.0 + 0.5
+    expected = [y1, 2 * y1, 4 * y1, 8 * y1]
+    for label, row in rows.items():
+        assert [row[f"G{k}.y"] for k in range(1, 5)] == expected, label
+
+
+def test_jacobi_results_do_not_depend_on_the_order(tmp_path, test_fmus):
+    """In Jacobi the order is bookkeeping only: the coupled linear pair gives bit-identical
+    results in either order, initial values included."""
+    results = []
+    for order in ('["A", "B"]', '["B", "A"]'):
+        text = LINEAR.format(h=0.01, coupling="jacobi", fmus=test_fmus).replace(
+            'coupling = "jacobi"', f'coupling = "jacobi"\norder = {order}')
+        _, res = run_scenario(write_toml(tmp_path / f"lin_{order[2]}.toml", text), None)
+        results.append(res)
+    assert np.array_equal(results[0]["A.y"], results[1]["A.y"])
+    assert np.array_equal(results[0]["B.y"], results[1]["B.y"])
+
+
+STOPPER = """
+[scenario]
+stop = 1.0
+step = 0.1
+record = ["Stop.y", "Stop.label", "A.y"]
+[components]
+Stop = {{ fmu = "{c}/Stopper.fmu" }}
+A    = {{ fmu = "{py}/LinearFirstOrder.fmu" }}
+[connections]
+"A.u" = "Stop.y"
+[parameters]
+"Stop.t_stop" = {t_stop}
+"Stop.terminate" = {terminate}
+"""
+
+
+def test_terminate_request_ends_the_run_normally(tmp_path, test_fmus, c_test_fmus):
+    """FMI 2.0, 4.2.3: fmi2DoStep -> fmi2Discard with fmi2Terminated true is the FMU asking
+    to end the simulation (fmpy ends there too). The run is complete, exit 0; summary.json
+    names the component and the time; the outputs are recorded up to the last successful
+    time, String outputs quoted in the CSV."""
+    sc = write_toml(tmp_path / "stop.toml", STOPPER.format(c=c_test_fmus, py=test_fmus, t_stop=0.5,
+                                                           terminate="true"))
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "cosim", "run", str(sc), "--out", str(out), "--quiet"],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    assert "Stop" in p.stdout and "ended" in p.stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert s["complete"] is True and s["error"] is None
+    assert s["terminated"]["component"] == "Stop" and s["terminated"]["time"] == pytest.approx(0.5)
+    assert s["time_reached"] == pytest.approx(0.5)
+    lines = (out / "results.csv").read_text().splitlines()
+    assert lines[0] == '"time","Stop.y","Stop.label","A.y"'
+    assert len(lines) == 1 + 6 and lines[-1].split(",")[1] == "0.5" and lines[-1].split(",")[2] == '"stopper"'
+
+
+def test_other_discard_is_an_error_with_partial_results(tmp_path, test_fmus, c_test_fmus):
+    """A plain fmi2Discard (the FMU could not step, and did not ask to end): incomplete, exit 1,
+    the rows up to the failed step's start kept."""
+    sc = write_toml(tmp_path / "discard.toml", STOPPER.format(c=c_test_fmus, py=test_fmus, t_stop=0.45,
+                                                              terminate="false"))
+    summary, res = run_scenario(sc, None)
+    assert summary["complete"] is False
+    assert summary["error"]["component"] == "Stop" and summary["error"]["status"] == "discard"
+    assert summary["error"]["time"] == pytest.approx(0.4)
+    assert len(res) == 5 and res["time"][-1] == pytest.approx(0.4) and res["Stop.y"][-1] == pytest.approx(0.4)
+    assert list(res["Stop.label"]) == ["stopper"] * 5
