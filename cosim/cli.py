@@ -6,9 +6,11 @@
     cosim validate MODEL.npz RESULTS.csv [--json OUT.json] [--plot OUT.png]
 
 
-Exit status: 0 complete, 1 the run stopped early (FMU error, interrupt; the
-results so far are written), 2 bad input (scenario file, FMU misfit, output
-directory), with a one-line message and no traceback.
+Exit status: 0 complete, 1 the run stopped early (FMU error; the results so far
+are written) or the results had to be written to a fallback folder (the message
+names it), 2 bad input (scenario file, FMU misfit, output location, a parameter
+an FMU refused), with a one-line message and no traceback; 130, 143, 129 the
+run was stopped by SIGINT, SIGTERM, SIGHUP (the results so far are written).
 """
 from __future__ import annotations
 
@@ -38,20 +40,30 @@ def _progress_bar(total_steps: int, quiet: bool):
 
 def cmd_run(args) -> int:
     from .config import load_scenario
+    from .results_dir import FallbackWritten
     from .runner import run_scenario
+    from .signals import StopFlag, exit_status
+    stop = StopFlag()
+    stop.install()          # Ctrl-C, SIGTERM, SIGHUP: stop at the next step, keep the results
     scenario = load_scenario(args.scenario)
     progress = _progress_bar(scenario.n_steps, args.quiet)
-    summary, _ = run_scenario(args.scenario, args.out, force=args.force, progress=progress,
-                              plots=not args.no_plots)
+    where = args.out
+    try:
+        summary, _ = run_scenario(args.scenario, args.out, force=args.force, progress=progress,
+                                  plots=not args.no_plots, stop=stop)
+    except FallbackWritten as e:
+        print(f"cosim: error: {e}", file=sys.stderr)
+        return 1
     for w in summary["warnings"]:
         print(f"cosim: warning: {w}", file=sys.stderr)
     if not summary["complete"]:
         err = summary["error"] or {}
-        print(f"cosim: run INCOMPLETE: {err.get('message', 'stopped early')}; "
-              f"results up to t = {summary['time_reached']:.6g} s kept in {args.out}", file=sys.stderr)
+        kept = (f"results up to t = {summary['time_reached']:.6g} s kept in {where}"
+                if summary.get("rows", 0) else f"nothing was computed; the summary is in {where}")
+        print(f"cosim: run INCOMPLETE: {err.get('message', 'stopped early')}; {kept}", file=sys.stderr)
         for line in err.get("fmu_log", [])[-15:]:
             print(f"  {err.get('component', '?')} log: {line}", file=sys.stderr)
-        return 1
+        return exit_status(stop.signum) if stop else 1
     m = summary["metrics"]
     print(f"{summary['scenario']}: complete, {summary['time_reached']:.6g} s simulated, "
           f"real-time factor {summary['real_time_factor']:.1f}; results in {args.out}")

@@ -191,9 +191,12 @@ class Component:
 
     # -- life cycle -----------------------------------------------------------------
     def instantiate(self) -> None:
-        self._unzipdir = _extracted(self.path)
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzipdir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+        try:   # a damaged archive, a missing or foreign binary: the FMU cannot be loaded
+            self._unzipdir = _extracted(self.path)
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzipdir,
+                                 modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+        except Exception as e:
+            raise FMUError(self.name, None, "loading the FMU", f"failure ({type(e).__name__}: {e})", []) from None
         _LOGS[self.name] = collections.deque(maxlen=LOG_KEEP)
         self._callbacks = fmi2CallbackFunctions()
         self._callbacks.logger = _LOGGER

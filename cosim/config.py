@@ -76,6 +76,7 @@ class Scenario:
     events: list[Event]
     metrics: dict[str, str] = field(default_factory=dict)
     metrics_from: float = 0.0                   # s: metrics ignore what comes before (warm-up)
+    warnings: list[str] = field(default_factory=list)   # accepted, but worth saying (summary.json)
 
     def step_multiple(self, component: str) -> int:
         spec = self.components[component]
@@ -138,6 +139,8 @@ def _load_toml(path: Path, what: str) -> dict:
         raise ScenarioError(path, "", f"{what} file not found") from None
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(path, "", f"not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ScenarioError(path, "", f"not UTF-8 text (byte {e.start}); TOML files are UTF-8") from None
     except OSError as e:
         raise ScenarioError(path, "", f"cannot read {what} file: {e.strerror}") from None
 
@@ -167,6 +170,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                    "record_every", "order", "metrics_from"})
 
     components: dict[str, ComponentSpec] = {}
+    warnings: list[str] = []
     connections: dict[tuple[str, str], Connection] = {}
     parameters: dict[tuple[str, str], tuple[Any, str]] = {}
     order: list[str] | None = None
@@ -184,10 +188,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         st.check_keys({"name", "description", "order"})
         order = _name_list(st, "order")
         _read_components(sysdoc.table("components"), components)
-        _read_connections(sysdoc.table("connections"), connections)
+        _read_connections(sysdoc.table("connections"), connections, warnings)
         _read_parameters(sysdoc.table("parameters"), parameters)
     _read_components(doc.table("components"), components)
-    _read_connections(doc.table("connections"), connections)
+    _read_connections(doc.table("connections"), connections, warnings)
     _read_parameters(doc.table("parameters"), parameters)
     order = _name_list(sc, "order") or order or list(components)
     if "order" not in sc.data:
@@ -229,23 +233,37 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if record_every < 1:
         raise sc.error("record_every", f"expected an integer >= 1, got {record_every}")
 
+    metrics_from = sc.get("metrics_from", float, start)
+    if not start <= metrics_from < stop:
+        raise sc.error("metrics_from", f"expected a time in [start, stop) = [{start}, {stop}) s, got {metrics_from}")
     events = _read_events(doc, start, stop)
     metrics_t = doc.table("metrics")
     metrics = {k: metrics_t.get(k, str, what="a 'Component.variable' name") for k in metrics_t.data}
+    for k, ref in metrics.items():
+        _variable_ref(metrics_t, k, ref)
 
-    all_refs = [c.dst for c in connections.values()] + [c.src for c in connections.values()]
-    all_refs += list(parameters) + [e.target for e in events]
-    all_refs += [tuple(r.split(".", 1)) for r in record or []]
-    for comp, var in all_refs:
+    for (comp, var), (file, key) in references(path, connections.values(), parameters, events, record, metrics):
         if comp not in components:
-            raise ScenarioError(path, f"{comp}.{var}",
-                                f"unknown component {comp!r}; components are {', '.join(components)}")
+            raise ScenarioError(file, key, f"unknown component {comp!r} in {comp}.{var}; components are "
+                                           f"{', '.join(components)}")
     return Scenario(path=path, name=sc.get("name", str, path.stem), description=sc.get("description", str, ""),
                     system_path=system_path, components=components,
                     connections=list(connections.values()), parameters=parameters, start=start, stop=stop,
                     step=step, coupling=coupling, seed=sc.get("seed", int, 0), record=record,
                     record_every=record_every, events=events, metrics=metrics,
-                    metrics_from=sc.get("metrics_from", float, start))
+                    metrics_from=metrics_from, warnings=warnings)
+
+
+def references(path: Path, connections, parameters: dict, events: list, record: list | None, metrics: dict):
+    """Every (component, variable) a scenario names, with the (file, key) that names it."""
+    refs = []
+    for c in connections:
+        refs += [(c.dst, c.source), (c.src, c.source)]
+    refs += [(ref, source) for ref, (_, source) in parameters.items()]
+    refs += [(e.target, e.source) for e in events]
+    refs += [(tuple(r.split(".", 1)), (str(path), f"scenario.record[{j}]")) for j, r in enumerate(record or [])]
+    refs += [(tuple(r.split(".", 1)), (str(path), f"metrics.{k}")) for k, r in metrics.items()]
+    return refs
 
 
 def _is_multiple(x: float, step: float) -> bool:
@@ -262,6 +280,9 @@ def _name_list(t: _Table, k: str) -> list[str] | None:
 
 def _read_components(t: _Table, out: dict[str, ComponentSpec]) -> None:
     for name in t.data:
+        if not name or "." in name or name != name.strip():
+            raise t.error(name, "a component name is a non-empty word without dots or surrounding spaces "
+                                "(ports are named 'Component.port')")
         ct = t.table(name)
         ct.check_keys({"fmu", "step"})
         if "fmu" in ct.data:
@@ -277,18 +298,28 @@ def _read_components(t: _Table, out: dict[str, ComponentSpec]) -> None:
         out[name] = ComponentSpec(name, fmu, step, source)
 
 
-def _read_connections(t: _Table, out: dict[tuple[str, str], Connection]) -> None:
+def _read_connections(t: _Table, out: dict[tuple[str, str], Connection], warnings: list[str] | None = None) -> None:
     for dst_text, src_text in t.data.items():
         dst = _variable_ref(t, dst_text, dst_text)
         src = _variable_ref(t, dst_text, src_text)
+        if dst in out and warnings is not None and out[dst].src != src:
+            old = out[dst]
+            warnings.append(f"{t.file}: {t.key(dst_text)}: replaces the connection {dst_text} = {'.'.join(old.src)} "
+                            f"of {old.source[0]}")
         out[dst] = Connection(dst, src, (str(t.file), t.key(dst_text)))
+
+
+def _scalar(t: _Table, k: str, value) -> None:
+    if not isinstance(value, (bool, int, float, str)):
+        raise t.error(k, f"expected a number, true/false or a string, got {value!r}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise t.error(k, f"expected a finite number, got {value!r}")
 
 
 def _read_parameters(t: _Table, out: dict) -> None:
     for ref_text, value in t.data.items():
         ref = _variable_ref(t, ref_text, ref_text)
-        if not isinstance(value, (bool, int, float, str)):
-            raise t.error(ref_text, f"expected a number, true/false or a string, got {value!r}")
+        _scalar(t, ref_text, value)
         out[ref] = (value, (str(t.file), t.key(ref_text)))
 
 
@@ -308,7 +339,6 @@ def _read_events(doc: _Table, start: float, stop: float) -> list[Event]:
             raise et.error("set", "expected at least one 'Component.variable' = value")
         for ref_text, value in sets.data.items():
             ref = _variable_ref(sets, ref_text, ref_text)
-            if not isinstance(value, (bool, int, float, str)):
-                raise sets.error(ref_text, f"expected a number, true/false or a string, got {value!r}")
+            _scalar(sets, ref_text, value)
             events.append(Event(time, ref, value, (str(doc.file), sets.key(ref_text))))
     return sorted(events, key=lambda ev: ev.time)

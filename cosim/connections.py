@@ -27,61 +27,83 @@ class Link:
     src_component: str
 
 
+INT32 = (-2**31, 2**31 - 1)      # fmi2Integer is a C int
+
+
 def _value_fits(var_type: str, value) -> bool:
     if var_type == "Real":
         return isinstance(value, (int, float)) and not isinstance(value, bool)
     if var_type in ("Integer", "Enumeration"):
-        return isinstance(value, int) and not isinstance(value, bool)
+        return isinstance(value, int) and not isinstance(value, bool) and INT32[0] <= value <= INT32[1]
     if var_type == "Boolean":
         return isinstance(value, bool)
     return isinstance(value, str)
 
 
-def check_fit(scenario: Scenario, components: dict[str, Component]) -> list[str]:
-    """Warnings (unit-less connections); raises ScenarioError listing every misfit."""
-    warnings: list[str] = []
-    misfits: dict[str, list[str]] = {c: [] for c in components}
+def _expected(var_type: str) -> str:
+    return {"Real": "a number", "Integer": f"an integer in [{INT32[0]}, {INT32[1]}]",
+            "Enumeration": f"an integer in [{INT32[0]}, {INT32[1]}]", "Boolean": "true or false"}.get(var_type,
+                                                                                                   "a string")
 
-    def var(comp, name, role):
+
+def check_fit(scenario: Scenario, components: dict[str, Component]) -> list[str]:
+    """Warnings (unit-less connections); raises ScenarioError for the first misfit.
+
+    A port missing from an FMU that the system file put in its slot is blamed on
+    the file and key that name the port (a typo there); if the scenario swapped
+    the FMU in, on the swap (the FMU does not fit), listing every misfit of it."""
+    warnings: list[str] = list(scenario.warnings)
+    misfits: dict[str, list[tuple[str, tuple[str, str]]]] = {c: [] for c in components}
+
+    def misfit(comp, text, source):
+        misfits[comp].append((text, source))
+
+    def var(comp, name, role, source):
         v = components[comp].variables.get(name)
         if v is None:
-            misfits[comp].append(f"missing {role} port {name!r}")
+            misfit(comp, f"missing {role} port {name!r}", source)
         return v
 
     for con in scenario.connections:
-        dst = var(con.dst[0], con.dst[1], "input")
-        src = var(con.src[0], con.src[1], "output")
+        dst = var(con.dst[0], con.dst[1], "input", con.source)
+        src = var(con.src[0], con.src[1], "output", con.source)
         if dst is not None and dst.causality != "input":
-            misfits[con.dst[0]].append(f"{con.dst[1]!r} is a {dst.causality}, not an input (connection {_txt(con)})")
+            misfit(con.dst[0], f"{con.dst[1]!r} is a {dst.causality}, not an input (connection {_txt(con)})",
+                   con.source)
         if src is not None and src.causality != "output":
-            misfits[con.src[0]].append(f"{con.src[1]!r} is a {src.causality}, not an output (connection {_txt(con)})")
+            misfit(con.src[0], f"{con.src[1]!r} is a {src.causality}, not an output (connection {_txt(con)})",
+                   con.source)
         if dst is None or src is None:
             continue
         if _norm_type(dst.type) != _norm_type(src.type):
-            misfits[con.dst[0]].append(f"{con.dst[1]!r} is {dst.type} but {'.'.join(con.src)} is {src.type}")
+            misfit(con.dst[0], f"{con.dst[1]!r} is {dst.type} but {'.'.join(con.src)} is {src.type}", con.source)
         if dst.type == "String":
-            misfits[con.dst[0]].append(f"{con.dst[1]!r}: String connections are not supported")
+            misfit(con.dst[0], f"{con.dst[1]!r}: String connections are not supported", con.source)
         if dst.unit and src.unit and dst.unit != src.unit:
-            misfits[con.dst[0]].append(
-                f"{con.dst[1]!r} has unit {dst.unit!r} but {'.'.join(con.src)} has unit {src.unit!r}")
+            misfit(con.dst[0], f"{con.dst[1]!r} has unit {dst.unit!r} but {'.'.join(con.src)} has unit "
+                               f"{src.unit!r}", con.source)
         elif (dst.unit is None) != (src.unit is None) and dst.type == "Real":
             warnings.append(f"connection {_txt(con)}: only one side declares a unit "
                             f"({dst.unit or src.unit!r}); accepted")
 
+    connected = {c.dst: c for c in scenario.connections}
     for (comp, name), (value, source) in scenario.parameters.items():
-        v = var(comp, name, "parameter or input")
+        v = var(comp, name, "parameter or input", source)
         if v is None:
             continue
         if v.causality not in SETTABLE_AT_START or v.variability == "constant":
-            misfits[comp].append(f"{name!r} is a {v.variability} {v.causality}; it cannot be set "
-                                 f"({source[0]}: {source[1]})")
+            misfit(comp, f"{name!r} is a {v.variability} {v.causality}; it cannot be set ({source[0]}: "
+                         f"{source[1]})", source)
         elif not _value_fits(v.type, value):
-            raise ScenarioError(*source, f"{comp}.{name} is {v.type}; got {value!r}")
+            raise ScenarioError(*source, f"{comp}.{name} is {v.type}; expected {_expected(v.type)}, got {value!r}")
+        elif (comp, name) in connected:
+            con = connected[(comp, name)]
+            raise ScenarioError(*source, f"{comp}.{name} is connected ({con.source[0]}: {con.source[1]}); "
+                                         "the connection would overwrite this value")
 
-    connected = {c.dst for c in scenario.connections}
     for ev in scenario.events:
         comp, name = ev.target
-        v = var(comp, name, "event target")
+        v = var(comp, name, "event target", ev.source)
         if v is None:
             continue
         file, key = ev.source
@@ -91,20 +113,28 @@ def check_fit(scenario: Scenario, components: dict[str, Component]) -> list[str]
             raise ScenarioError(file, key, f"{comp}.{name} is a {v.variability} {v.causality}; events can set "
                                            "inputs and tunable parameters only")
         if not _value_fits(v.type, ev.value):
-            raise ScenarioError(file, key, f"{comp}.{name} is {v.type}; got {ev.value!r}")
+            raise ScenarioError(file, key, f"{comp}.{name} is {v.type}; expected {_expected(v.type)}, "
+                                           f"got {ev.value!r}")
 
-    for r in scenario.record or []:
+    for j, r in enumerate(scenario.record or []):
         comp, name = r.split(".", 1)
-        var(comp, name, "recorded")
+        var(comp, name, "recorded", (str(scenario.path), f"scenario.record[{j}]"))
+    for role, r in scenario.metrics.items():
+        comp, name = r.split(".", 1)
+        var(comp, name, "metric's", (str(scenario.path), f"metrics.{role}"))
 
     bad = {c: m for c, m in misfits.items() if m}
     if bad:
         comp, msgs = next(iter(bad.items()))
         spec = scenario.components[comp]
+        swapped = spec.source[0] == str(scenario.path)
         more = f" (and misfits in {', '.join(list(bad)[1:])})" if len(bad) > 1 else ""
-        file, key = spec.source
-        raise ScenarioError(file, key, f"FMU {spec.fmu.name} does not fit slot {comp}: "
-                                       f"{'; '.join(msgs)}{more}")
+        if swapped or len({src for _, src in msgs}) > 1 and all(src[0] != str(scenario.path) for _, src in msgs):
+            file, key = spec.source
+            raise ScenarioError(file, key, f"FMU {spec.fmu.name} does not fit slot {comp}: "
+                                           f"{'; '.join(t for t, _ in msgs)}{more}")
+        text, (file, key) = msgs[0]
+        raise ScenarioError(file, key, f"{comp} ({spec.fmu.name}): {text}")
     return warnings
 
 

@@ -36,6 +36,7 @@ component reached. Any other discard is an error.
 from __future__ import annotations
 
 import math
+import os
 import time as wallclock
 from dataclasses import dataclass, field
 from functools import reduce
@@ -81,6 +82,7 @@ class Master:
         self.warnings = check_fit(scenario, self.components)
         self.multiples = self._step_multiples()
         self.columns = self._recorded_columns()
+        self._check_table_size()
         self._setup_time = wallclock.perf_counter() - t0
         self._ready = False
 
@@ -98,6 +100,21 @@ class Master:
             raise ScenarioError(sc.path, "components", f"step multiples {multiples} repeat only every "
                                                          f"{period} base steps; choose commensurate steps")
         return multiples
+
+    def _check_table_size(self) -> None:
+        """The recorder holds the whole table in memory: refuse a run whose table would not fit."""
+        sc = self.sc
+        rows = sc.n_steps // sc.record_every + 1
+        need = rows * (len(self.columns) + 1) * 8
+        try:
+            free = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+        except (ValueError, OSError):
+            return
+        if need > free // 2:
+            raise ScenarioError(sc.path, "scenario.stop",
+                                f"{rows} rows of {len(self.columns)} recorded variables would need "
+                                f"{need / 2**30:.3g} GiB, more than half the free memory ({free / 2**30:.3g} GiB); "
+                                "record fewer variables (record), fewer rows (record_every) or a shorter run")
 
     def _recorded_columns(self) -> list[tuple[str, str]]:
         if self.sc.record is not None:
@@ -179,8 +196,9 @@ class Master:
                              "loop through the initial outputs?); the simulation starts from the last sweep")
 
     # -- the loop -----------------------------------------------------------------------
-    def run(self, progress=None) -> tuple[RunOutcome, Recorder]:
-        """Step from start to stop. An FMU error ends the run early; what was recorded is kept."""
+    def run(self, progress=None, stop=None) -> tuple[RunOutcome, Recorder]:
+        """Step from start to stop. An FMU error, or `stop` becoming true (cosim.signals.StopFlag),
+        ends the run early at a step boundary; what was recorded is kept."""
         if not self._ready:
             self.initialize()
         sc = self.sc
@@ -191,6 +209,7 @@ class Master:
         schedule = self._schedule()
         period = len(schedule)
         jacobi = sc.coupling == "jacobi"
+        stop = stop if stop is not None else _NEVER
         event_ticks = set(events.ticks)
         comps = self.components
         # stale[i]: component i's inputs may differ from what it was last given
@@ -212,6 +231,8 @@ class Master:
                             stale[j] = True
                 if n % every == 0:
                     recorder.sample()
+                if stop:
+                    raise KeyboardInterrupt
                 if n in event_ticks:
                     events.apply(n, t, comps)   # events set unconnected inputs only (connections.check_fit)
                 if jacobi:
@@ -319,6 +340,14 @@ class Master:
     def close(self, fatal_component: str | None = None) -> None:
         for name, c in self.components.items():
             c.terminate_and_free(fatal=(name == fatal_component))
+
+
+class _Never:
+    def __bool__(self) -> bool:
+        return False
+
+
+_NEVER = _Never()
 
 
 def _copy(copies) -> None:

@@ -3,59 +3,81 @@
 DIR/results.csv   time + component.variable columns (fmpy.util.read_csv reads it)
 DIR/summary.json  complete or not, time reached, real-time factor, metrics, FMU hashes
 DIR/*.png         plots
+DIR/.cosim-results  the marker that lets a later run replace DIR with --force
 
-Everything is written into a temporary sibling directory that replaces DIR
-only at the end, so DIR is never left half-written; an existing DIR is
-replaced only with force=True. A run stopped by an FMU error still writes
-what it recorded, with "complete": false and the FMU's log.
+Where the results may go, and how they are written so that none are lost, is
+cosim.results_dir's contract. A run stopped by an FMU error or a signal still
+writes what it recorded, with "complete": false. An FMU that refuses its
+parameters at initialisation is bad input: ScenarioError naming the scenario
+key. summary.json is strict JSON (non-finite numbers are null).
 """
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
-import shutil
-import tempfile
 from pathlib import Path
 
+import numpy as np
+
+from . import results_dir
 from .components import FMUError, file_sha256
-from .config import ScenarioError, load_scenario
+from .config import Scenario, ScenarioError, load_scenario
 from .execution import Master, RunOutcome
 from .metrics import scenario_metrics
 from .observers import write_csv
 from .plots import plot_run
+from .signals import StopFlag, deferred
 
 
-def check_output_dir(out: Path, force: bool) -> None:
-    if out.exists() and not force and (not out.is_dir() or any(out.iterdir())):
-        raise ScenarioError(out, "", "output directory exists and is not empty; pass --force to replace it")
-
-
-def run_scenario(scenario_path, out: Path | None, force: bool = False, progress=None, plots: bool = True):
-    """Load, check, run; returns (summary dict, result array). Raises ScenarioError on a bad scenario."""
+def run_scenario(scenario_path, out: Path | None, force: bool = False, progress=None, plots: bool = True,
+                 stop: StopFlag | None = None):
+    """Load, check, run; returns (summary dict, result array). Raises ScenarioError on bad input
+    (scenario, FMUs, output location, parameters an FMU refuses), results_dir.FallbackWritten if
+    the results had to be written elsewhere."""
     scenario = load_scenario(scenario_path)
     if out is not None:
-        check_output_dir(Path(out), force)
+        results_dir.check(Path(out), force)
     master = Master(scenario)          # loads and checks the FMUs: ScenarioError on misfit
-    outcome, recorder = None, None
+    outcome, recorder, fatal = None, None, None
     try:
-        try:
-            master.initialize()
-        except FMUError as e:          # failed before the first step: nothing recorded
-            outcome = RunOutcome(False, scenario.start, 0.0, 0.0, error=e)
+        if stop:                       # a signal during set-up: nothing to run
+            outcome = RunOutcome(False, scenario.start, 0.0, 0.0, interrupted=True)
         else:
-            outcome, recorder = master.run(progress=progress)
+            try:
+                master.initialize()
+            except FMUError as e:      # refused before the first step: nothing computed
+                fatal = e.component if e.status == "fatal" else None
+                raise _initialisation_error(scenario, e) from None
+            outcome, recorder = master.run(progress=progress, stop=stop)
+            err = outcome.error
+            fatal = err.component if err and err.status == "fatal" else None
     finally:
-        err = outcome.error if outcome else None
-        master.close(fatal_component=err.component if err and err.status == "fatal" else None)
+        master.close(fatal_component=fatal)
     result = recorder.result() if recorder is not None else None
-    summary = make_summary(scenario, master, outcome, result)
+    summary = make_summary(scenario, master, outcome, result, stop)
     if out is not None:
-        write_results(Path(out), summary, result, scenario.name if plots else None)
+        with deferred():
+            results_dir.write(Path(out), lambda folder: _fill(folder, summary, result,
+                                                              scenario.name if plots else None), scenario.name)
     return summary, result
 
 
-def make_summary(scenario, master: Master, outcome: RunOutcome, result) -> dict:
+def _initialisation_error(scenario: Scenario, e: FMUError) -> ScenarioError:
+    """An FMU that fails while it is set up and initialised refused what the scenario gave it:
+    name the scenario key of the parameter its log names, else the key of its FMU."""
+    said = [line for line in e.log if line.startswith("[error]") or line.startswith("[fatal]")]
+    reason = said[0].split("] ", 1)[-1].splitlines()[0] if said else f"{e.call} returned {e.status}"
+    reason = reason.split(" failed at t=", 1)[-1].split(": ", 1)[-1] if " failed at t=" in reason else reason
+    for (comp, var), (_, (file, key)) in scenario.parameters.items():
+        if comp == e.component and var in reason:
+            return ScenarioError(file, key, f"{comp} refused it at initialisation: {reason}")
+    file, key = scenario.components[e.component].source
+    return ScenarioError(file, key, f"{e.component} failed to initialise ({e.call}): {reason}")
+
+
+def make_summary(scenario, master: Master, outcome: RunOutcome, result, stop: StopFlag | None = None) -> dict:
     s = {
         "scenario": scenario.name,
         "scenario_file": str(scenario.path),
@@ -76,6 +98,7 @@ def make_summary(scenario, master: Master, outcome: RunOutcome, result) -> dict:
         "components": {name: {"fmu": str(spec.fmu), "sha256": file_sha256(spec.fmu),
                               "step": scenario.step * scenario.step_multiple(name)}
                        for name, spec in scenario.components.items()},
+        "rows": len(result) if result is not None else 0,
         "terminated": outcome.terminated,      # an FMU asked to end the run: {component, time, ...}
         "initial_value_sweeps": getattr(master, "init_sweeps", None),
         "warnings": outcome.warnings,
@@ -90,29 +113,32 @@ def make_summary(scenario, master: Master, outcome: RunOutcome, result) -> dict:
         s["error"] = {"component": e.component, "time": e.time, "call": e.call, "status": e.status,
                       "message": str(e), "fmu_log": e.log}
     if outcome.interrupted:
-        s["error"] = {"message": "interrupted by the user"}
+        how = stop.name if stop else "KeyboardInterrupt"
+        s["error"] = {"message": f"interrupted ({how})", "signal": how}
+        s["interrupted"] = True
     return s
 
 
-def write_results(out: Path, summary: dict, result, plot_title: str | None) -> None:
-    out = out.resolve()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    try:
-        if result is not None:
-            write_csv(tmp / "results.csv", result)
-            if plot_title is not None and len(result) > 1:
-                summary["plots"] = [p.name for p in plot_run(result, tmp, plot_title)]
-        with open(tmp / "summary.json", "w") as f:
-            json.dump(summary, f, indent=2, default=float)
-            f.write("\n")
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-            os.replace(out, old / out.name)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+def _fill(folder: Path, summary: dict, result, plot_title: str | None) -> None:
+    if result is not None:
+        write_csv(folder / "results.csv", result)
+        if plot_title is not None and len(result) > 1:
+            summary["plots"] = [p.name for p in plot_run(result, folder, plot_title)]
+    with open(folder / "summary.json", "w") as f:
+        json.dump(strict_json(summary), f, indent=2, allow_nan=False)
+        f.write("\n")
+
+
+def strict_json(x):
+    """`x` with numpy scalars as Python numbers and every non-finite number as None."""
+    if isinstance(x, dict):
+        return {str(k): strict_json(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [strict_json(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return strict_json(x.tolist())
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x

@@ -53,6 +53,9 @@ class Lidar(PortSlave):
             source = ReplayedRig(ReplayReader(v[i.replay_dir]))
         else:
             sensors = layout(v[i.layout], v[i.width], v[i.height])
+            if not -1 <= v[i.dead_sensor] < len(sensors):
+                raise ValueError(f"dead_sensor = {v[i.dead_sensor]}: expected -1 (none) or a sensor index "
+                                 f"0..{len(sensors) - 1}")
             dead = (v[i.dead_sensor],) if v[i.dead_sensor] >= 0 else ()
             rig = Rig(sensors, geo, None, v[i.noise_sigma], v[i.seed], dead)
             record = ReplayWriter(v[i.record_dir], sensors) if v[i.record_dir] else None

@@ -204,16 +204,25 @@ def test_bad_scenario_one_line_exit_2(tmp_path, test_fmus, text, expected):
 
 
 def test_existing_output_dir_is_not_overwritten_silently(tmp_path, test_fmus):
+    """A directory of the user's own files is never replaced, not even with --force; a results
+    directory cosim wrote (its marker) is replaced only with --force, in one rename."""
     sc = write_toml(tmp_path / "ok.toml", LINEAR.format(h=0.01, coupling="jacobi", fmus=test_fmus))
     out = tmp_path / "out"
     out.mkdir()
     (out / "keep.txt").write_text("precious")
     cmd = [sys.executable, "-m", "cosim", "run", str(sc), "--out", str(out), "--quiet"]
+    for extra in ([], ["--force"]):
+        p = subprocess.run(cmd + extra, capture_output=True, text=True, cwd=ROOT)
+        assert p.returncode == 2 and "did not write" in p.stderr and (out / "keep.txt").read_text() == "precious"
+    results = tmp_path / "results"
+    cmd = [sys.executable, "-m", "cosim", "run", str(sc), "--out", str(results), "--quiet"]
+    assert subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT).returncode == 0
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-    assert p.returncode == 2 and "--force" in p.stderr and (out / "keep.txt").exists()
+    assert p.returncode == 2 and "--force" in p.stderr
+    (results / "stale.txt").write_text("from the first run's time")
     p = subprocess.run(cmd + ["--force"], capture_output=True, text=True, cwd=ROOT)
     assert p.returncode == 0, p.stderr
-    assert not (out / "keep.txt").exists() and (out / "results.csv").exists()
+    assert not (results / "stale.txt").exists() and (results / "results.csv").exists()
     assert not [x for x in tmp_path.iterdir() if ".partial-" in x.name or ".old-" in x.name]
 
 
