@@ -21,6 +21,14 @@ scenario (600 s) is run with them and HAVOKc identifies the default model
 (build/models/mpc_model.npz), which the Controller FMU bundles and the
 C-source ControllerC compiles in.
 
+Nothing is rebuilt that did not change: each FMU is keyed on the content of
+everything it is built from (the staged package, its adapter, the bundled
+model, the build code, the tool versions), recorded beside it as
+`.<name>.fmu.key`; the identification run on the plant FMUs' keys, the
+scenario and system files and the master's code; the model on the run and
+the identification's code and options. A built FMU replaces the old one in
+one rename, so a process reading it never sees half a file.
+
     python build_fmus.py [--out build/fmus] [NAME ...]
 """
 from __future__ import annotations
@@ -117,45 +125,90 @@ def build_python_fmu(script: Path, out: Path, project_files: list[Path]) -> Path
     return FmuBuilder.build_FMU(staged, dest=out, project_files=project_files)
 
 
+def content_key(*parts) -> str:
+    """SHA-256 over strings, bytes and the contents of files and folders (paths relative)."""
+    h = hashlib.sha256()
+    for part in parts:
+        if isinstance(part, Path):
+            files = sorted(f for f in part.rglob("*") if f.is_file() and "__pycache__" not in f.parts) \
+                if part.is_dir() else [part]
+            for f in files:
+                name = f.relative_to(part).as_posix() if part.is_dir() else f.name
+                h.update(name.encode() + b"\0" + f.read_bytes() + b"\0")
+        else:
+            h.update((part if isinstance(part, bytes) else str(part).encode()) + b"\0")
+    return h.hexdigest()
+
+
+def _key_file(fmu: Path) -> Path:
+    return fmu.with_name(f".{fmu.name}.key")
+
+
+def up_to_date(fmu: Path, key: str) -> bool:
+    k = _key_file(fmu)
+    return fmu.is_file() and k.is_file() and k.read_text().strip() == key
+
+
+def install(built: Path, fmu: Path, key: str) -> Path:
+    """Move a freshly built FMU into place in one rename, then record its key."""
+    _key_file(fmu).unlink(missing_ok=True)
+    os.replace(built, fmu)
+    _key_file(fmu).write_text(key + "\n")
+    return fmu
+
+
+def _tool_versions() -> str:
+    from importlib.metadata import version
+    return " ".join(f"{p}={version(p)}" for p in ("pythonfmu", "fmpy", "casadi", "numpy"))
+
+
 def identify_default_model(fmu_dir: Path) -> Path:
     """The controllers' surrogate: identified from a run of MODEL_SCENARIO on the FMUs of fmu_dir.
-    The run is reused if it is newer than every FMU it was made with, the model if it is
-    too and was identified with the current MODEL_IDENTIFY (recorded next to it)."""
+    The run is reused while its key (the plant FMUs' keys, the scenario and system files, the
+    master's code) is unchanged, the model while the run and the identification's key are."""
     import json
     import subprocess
     MODEL_DIR.mkdir(parents=True, exist_ok=True)
     model, stamp = MODEL_FILE, MODEL_FILE.with_suffix(".identify.json")
     results = MODEL_DATA.parent
     slots = ["Arm", "Muscles", "Cobot", "Task", "Excitation"]
-    inputs = [fmu_dir / f"{s}.fmu" for s in slots]
-
-    def newer_than_inputs(path: Path) -> bool:
-        return path.exists() and all(f.exists() and f.stat().st_mtime < path.stat().st_mtime for f in inputs)
-
-    recipe = [MODEL_SCENARIO, *MODEL_IDENTIFY]
-    same_args = stamp.exists() and json.loads(stamp.read_text()) == recipe
-    if newer_than_inputs(model) and same_args:
-        print(f"reusing {model.relative_to(ROOT)} (newer than the FMUs it was identified with)")
+    fmu_keys = [_key_file(fmu_dir / f"{s}.fmu").read_text() if _key_file(fmu_dir / f"{s}.fmu").is_file()
+                else content_key(fmu_dir / f"{s}.fmu") for s in slots]
+    run_key = content_key(*fmu_keys, ROOT / "cosim" / "scenarios" / f"{MODEL_SCENARIO}.toml",
+                          ROOT / "cosim" / "systems" / "teststand.toml",
+                          *[ROOT / "cosim" / f"{m}.py" for m in MASTER_MODULES], *RECORDED)
+    model_key = content_key(run_key, *MODEL_IDENTIFY, ROOT / "models" / "sysid", ROOT / "cosim" / "identify.py")
+    done = json.loads(stamp.read_text()) if stamp.exists() else {}
+    if model.exists() and done.get("model") == model_key:
+        print(f"reusing {model.relative_to(ROOT)} (nothing it is made from changed)")
         return model
     run = [sys.executable, "-m", "cosim"]
-    if not newer_than_inputs(results / "results.csv"):
+    if not (MODEL_DATA.exists() and done.get("run") == run_key):
         scenario = MODEL_DIR / "sysid_build.toml"
         scenario.write_text(_sysid_with_fmus(fmu_dir, slots))
         subprocess.run(run + ["run", str(scenario), "--out", str(results), "--force", "--quiet", "--no-plots"],
                        check=True, cwd=ROOT)
+        stamp.write_text(json.dumps({"run": run_key}))
     # one BLAS thread: the fit's SVD and least squares round differently with 1 and 2
     # threads (1e-14 in A, 1e-12 N in the MPC's commands), and `taskset` changes the count
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     subprocess.run(run + ["identify", str(results / "results.csv"), *MODEL_IDENTIFY, "--out", str(model),
                           "--force"], check=True, cwd=ROOT, env=env)
-    stamp.write_text(json.dumps(recipe))
+    stamp.write_text(json.dumps({"run": run_key, "model": model_key}))
     return model
+
+
+# what the tests and benches read of the identification run (the fit: input and output)
+RECORDED = ["Task.M1_meas", "Cobot.F_demand"]
+# the master's modules that decide what a run computes
+MASTER_MODULES = ("config", "connections", "components", "execution", "manipulators", "observers", "ssp")
 
 
 def _sysid_with_fmus(fmu_dir: Path, slots: list[str]) -> str:
     """The MODEL_SCENARIO file with every slot pointing at fmu_dir."""
     text = (ROOT / "cosim" / "scenarios" / f"{MODEL_SCENARIO}.toml").read_text()
     text = text.replace('system = "../systems/teststand.toml"', f'system = "{ROOT / "cosim" / "systems" / "teststand.toml"}"')
+    text = re.sub(r"^record = \[[^\]]*\]", f"record = {RECORDED!r}".replace("'", '"'), text, count=1, flags=re.M)
     text = text.replace('Excitation = { fmu = "../../build/fmus/Excitation.fmu", step = 0.002 }',
                         "\n".join(f'{s} = {{ fmu = "{fmu_dir / (s + ".fmu")}"{", step = 0.002" if s == "Excitation" else ""} }}'
                                   for s in slots))
@@ -211,6 +264,7 @@ def main(argv=None) -> int:
     failed = False
     built = []
     names = args.names or known
+    tools = _tool_versions()
     with tempfile.TemporaryDirectory(prefix="exocosim_stage_") as tmp:
         project_files = stage_project(Path(tmp))
         model = None
@@ -222,13 +276,29 @@ def main(argv=None) -> int:
                 staged = Path(tmp) / "mpc_model.npz"
                 shutil.copy2(model, staged)
                 extra = [staged]
+            fmu = args.out / f"{name}.fmu"
             if name in C_FMUS:
-                from fmus.controllerc.build import build_controller_c
-                fmu = build_controller_c(model, args.out)
+                key = content_key(tools, ROOT / "fmus" / "controllerc", ROOT / "fmus" / "controller_fmu.py",
+                                  ROOT / "fmus" / "fmu_base.py", ROOT / "models", model, Path(__file__))
             else:
-                fmu = build_python_fmu(PYTHON_FMUS[name], args.out, project_files + extra)
+                key = content_key(tools, *project_files, PYTHON_FMUS[name], *extra, Path(__file__))
+            if up_to_date(fmu, key):
+                print(f"up to date: {fmu.relative_to(ROOT) if fmu.is_relative_to(ROOT) else fmu}")
+                built.append(fmu)
+                continue
+            fresh = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=args.out))
+            try:
+                if name in C_FMUS:
+                    from fmus.controllerc.build import build_controller_c
+                    made = build_controller_c(model, fresh)
+                else:
+                    made = build_python_fmu(PYTHON_FMUS[name], fresh, project_files + extra)
+                problems = validate(made)
+                if not problems:
+                    install(made, fmu, key)
+            finally:
+                shutil.rmtree(fresh, ignore_errors=True)
             built.append(fmu)
-            problems = validate(fmu)
             if problems:
                 failed = True
                 print(f"{fmu}: fmpy validate found {len(problems)} problem(s):", file=sys.stderr)
