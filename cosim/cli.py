@@ -61,8 +61,8 @@ def cmd_run(args) -> int:
         kept = (f"results up to t = {summary['time_reached']:.6g} s kept in {where}"
                 if summary.get("rows", 0) else f"nothing was computed; the summary is in {where}")
         print(f"cosim: run INCOMPLETE: {err.get('message', 'stopped early')}; {kept}", file=sys.stderr)
-        for line in err.get("fmu_log", [])[-15:]:
-            print(f"  {err.get('component', '?')} log: {line}", file=sys.stderr)
+        for line in err.get("fmu_log", [])[-15:]:     # the first line of each (summary.json has all)
+            print(f"  {err.get('component', '?')} log: {line.splitlines()[0] if line else ''}", file=sys.stderr)
         return exit_status(stop.signum) if stop else 1
     m = summary["metrics"]
     print(f"{summary['scenario']}: complete, {summary['time_reached']:.6g} s simulated, "
@@ -93,8 +93,15 @@ def cmd_export_ssp(args) -> int:
 # -- end export-ssp ------------------------------------------------------------------------
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line, like every other bad input (exit 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"cosim: error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="cosim", description="exocosim co-simulation master (FMI 2.0, fmpy)")
+    ap = _Parser(prog="cosim", description="exocosim co-simulation master (FMI 2.0, fmpy)")
     sub = ap.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run a scenario and write results.csv, summary.json and plots")
     run.add_argument("scenario", help="scenario TOML file, or the name of one in cosim/scenarios (e.g. free)")

@@ -70,6 +70,28 @@ def remove_extracted() -> None:
 atexit.register(remove_extracted)
 
 
+def _check_archive(path: Path) -> None:
+    """What must hold before fmpy reads an FMU: a zip of relative entries, an FMI 2.0 model
+    description, and for a pythonfmu FMU the module file its binary loads (without it the
+    binary crashes the process at instantiation)."""
+    import zipfile
+    import xml.etree.ElementTree as ET
+    with zipfile.ZipFile(path) as z:
+        names = z.namelist()
+        unsafe = [n for n in names if n.startswith(("/", "\\")) or ".." in n.replace("\\", "/").split("/")
+                  or (len(n) > 1 and n[1] == ":")]
+        if unsafe:
+            raise ValueError(f"unsafe entry {unsafe[0]!r} (absolute or with '..'): refusing to extract it")
+        if "modelDescription.xml" not in names:
+            raise ValueError("no modelDescription.xml")
+        root = ET.fromstring(z.read("modelDescription.xml"))
+        version = root.get("fmiVersion")
+        if version != "2.0":
+            raise ValueError(f"FMI version {version!r}; expected an FMI 2.0 co-simulation FMU")
+        if (root.get("generationTool") or "").startswith("PythonFMU") and "resources/slavemodule.txt" not in names:
+            raise ValueError("a pythonfmu FMU without resources/slavemodule.txt (its binary cannot load it)")
+
+
 class FMUError(Exception):
     """An FMU call returned discard, error or fatal (or the FMU could not be loaded)."""
 
@@ -176,9 +198,8 @@ class Component:
     def __init__(self, name: str, fmu_path: Path):
         self.name = name
         self.path = Path(fmu_path)
+        _check_archive(self.path)
         self.md = read_model_description(str(self.path), validate=False)
-        if self.md.fmiVersion != "2.0":
-            raise ValueError(f"{self.path}: FMI version {self.md.fmiVersion}; only FMI 2.0 is supported")
         if self.md.coSimulation is None:
             raise ValueError(f"{self.path}: not a co-simulation FMU (no <CoSimulation> element)")
         self.variables: dict[str, Variable] = {

@@ -24,6 +24,7 @@ from typing import Any
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 COUPLINGS = ("gauss-seidel", "jacobi")
+MAX_STEPS = 1e10          # base steps of one run: 116 simulated days at 1 ms
 
 
 class ScenarioError(Exception):
@@ -214,6 +215,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise sc.error("step", f"base step must be > 0 s, got {step}")
     if not stop > start:
         raise sc.error("stop", f"must be > start = {start} s, got {stop}")
+    if not (stop - start) / step <= MAX_STEPS:
+        raise sc.error("stop", f"(stop - start) / step = {(stop - start) / step:.3g} base steps; at most {MAX_STEPS:g} "
+                               "(neither the run's time nor its results table in memory would fit)")
     if not _is_multiple(stop - start, step):
         raise sc.error("stop", f"stop - start = {stop - start} s is not a whole number of base steps of {step} s")
     for spec in components.values():
@@ -239,7 +243,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     events = _read_events(doc, start, stop)
     metrics_t = doc.table("metrics")
     metrics = {k: metrics_t.get(k, str, what="a 'Component.variable' name") for k in metrics_t.data}
+    from .metrics import DEFAULT_SIGNALS
     for k, ref in metrics.items():
+        if k not in DEFAULT_SIGNALS:
+            raise metrics_t.error(k, f"unknown role; expected one of {', '.join(DEFAULT_SIGNALS)}")
         _variable_ref(metrics_t, k, ref)
 
     for (comp, var), (file, key) in references(path, connections.values(), parameters, events, record, metrics):

@@ -70,9 +70,11 @@ def _initialisation_error(scenario: Scenario, e: FMUError) -> ScenarioError:
     said = [line for line in e.log if line.startswith("[error]") or line.startswith("[fatal]")]
     reason = said[0].split("] ", 1)[-1].splitlines()[0] if said else f"{e.call} returned {e.status}"
     reason = reason.split(" failed at t=", 1)[-1].split(": ", 1)[-1] if " failed at t=" in reason else reason
-    for (comp, var), (_, (file, key)) in scenario.parameters.items():
-        if comp == e.component and var in reason:
-            return ScenarioError(file, key, f"{comp} refused it at initialisation: {reason}")
+    mine = [(var, value, source) for (comp, var), (value, source) in scenario.parameters.items()
+            if comp == e.component]
+    for var, value, (file, key) in sorted(mine, key=lambda m: -len(m[0])):
+        if var in reason or (isinstance(value, str) and value and value in reason):
+            return ScenarioError(file, key, f"{e.component} refused it at initialisation: {reason}")
     file, key = scenario.components[e.component].source
     return ScenarioError(file, key, f"{e.component} failed to initialise ({e.call}): {reason}")
 
