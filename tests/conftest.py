@@ -5,6 +5,10 @@ import sys
 from pathlib import Path
 
 import pytest
+# The installed pythonfmu, before any FMU runs: a pythonfmu FMU instantiated in this process puts
+# its resources folder, which holds a copy of pythonfmu without the FMU binaries, first on
+# sys.path, and a builder imported after that builds FMUs without binaries.
+import pythonfmu.builder  # noqa: F401
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
