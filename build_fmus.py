@@ -179,6 +179,8 @@ def identify_default_model(fmu_dir: Path) -> Path:
                           *[ROOT / "cosim" / f"{m}.py" for m in MASTER_MODULES], *RECORDED)
     model_key = content_key(run_key, *MODEL_IDENTIFY, ROOT / "models" / "sysid", ROOT / "cosim" / "identify.py")
     done = json.loads(stamp.read_text()) if stamp.exists() else {}
+    if not isinstance(done, dict):      # a stamp of the earlier, mtime-based format: redo both
+        done = {}
     if model.exists() and done.get("model") == model_key:
         print(f"reusing {model.relative_to(ROOT)} (nothing it is made from changed)")
         return model
