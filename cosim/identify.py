@@ -1,12 +1,31 @@
-"""`cosim identify` and `cosim validate`: surrogate models from results CSVs."""
+"""`cosim identify` and `cosim validate`: surrogate models from results CSVs.
+
+Every error a user can cause (a file, a column, an option) ends the command with
+exit status 2 and one line naming the file and the key, column or option and what
+was expected (CliError); nothing is written then. An option the chosen method
+does not use is an error too, not silently ignored, and so is a fit that comes
+out with NaN or infinite matrices (the model file is not written).
+"""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 
 from .config import ScenarioError
+
+# the options of `identify` that each method uses (the others are refused when given)
+METHOD_OPTIONS = {
+    "havokc": {"--delays", "--input-delays", "--period", "--rank", "--segments"},
+    "arx": {"--delays", "--input-delays", "--period"},
+    "dmdc": {"--rank"},
+    "era": {"--delays", "--order"},
+    "n4sid": {"--order", "--block-rows"},
+}
+DEFAULT_DELAYS = 50
+DEFAULT_BLOCK_ROWS = 20
 
 
 class CliError(ScenarioError):
@@ -19,6 +38,37 @@ class CliError(ScenarioError):
         return self.message
 
 
+def _given(args) -> set[str]:
+    """The method options given on the command line (argparse defaults are None or '0')."""
+    given = {f"--{name.replace('_', '-')}" for name in ("delays", "input_delays", "rank", "order", "block_rows")
+             if getattr(args, name) is not None}
+    try:
+        no_period = args.period is None or float(args.period) == 0.0
+    except ValueError:
+        no_period = False
+    if not no_period:
+        given.add("--period")
+    if args.segments:
+        given.add("--segments")
+    return given
+
+
+def _check_options(args) -> None:
+    """The option values that need no data: in range, and used by the method."""
+    if not (math.isfinite(args.dt) and args.dt > 0):
+        raise CliError(f"--dt: the model's sample period must be a number > 0 s, got {args.dt:g}")
+    unused = sorted(_given(args) - METHOD_OPTIONS[args.method])
+    if unused:   # an option the method would ignore
+        raise CliError("; ".join(f"{o}: only for --method "
+                                 f"{' or '.join(m for m, opts in METHOD_OPTIONS.items() if o in opts)}, "
+                                 f"not {args.method}" for o in unused))
+    for name, low in (("delays", 1), ("input_delays", 0), ("rank", 1), ("order", 1), ("block_rows", 2),
+                      ("segments", 0)):
+        value = getattr(args, name)
+        if value is not None and value < low:
+            raise CliError(f"--{name.replace('_', '-')}: must be >= {low}, got {value}")
+
+
 def _period_samples(arg: str, data) -> int:
     from models.sysid.data import estimate_period
     if arg == "auto":
@@ -28,47 +78,108 @@ def _period_samples(arg: str, data) -> int:
             seconds = float(arg)
         except ValueError:
             raise CliError(f"--period: expected seconds or 'auto', got {arg!r}") from None
-    if seconds < 0:
-        raise CliError(f"--period must be >= 0 s, got {seconds}")
+    if not (math.isfinite(seconds) and seconds >= 0):
+        raise CliError(f"--period must be a number of seconds >= 0, got {arg!r}")
     k = round(seconds / data.dt)
-    if seconds and abs(k * data.dt - seconds) > 1e-6 * seconds:
-        raise CliError(f"--period {seconds} s is not a whole number of model samples of {data.dt} s")
+    if seconds and (k < 1 or abs(k * data.dt - seconds) > 1e-6 * seconds):
+        raise CliError(f"--period {seconds:g} s is not a whole number of model samples of {data.dt:g} s")
+    if k and k >= data.n:
+        raise CliError(f"--period {seconds:g} s: {data.source} has {data.n} samples of {data.dt:g} s, "
+                       "less than one period")
     return k
 
 
 def build_identifier(args, data):
     from models.sysid import ARX, DMDc, ERA, HAVOKc, N4SID
-    P = _period_samples(args.period, data)
-    q = args.delays
+    P = _period_samples(args.period or "0", data)
+    q = DEFAULT_DELAYS if args.delays is None else args.delays
     p = q if args.input_delays is None else args.input_delays
     if args.segments and args.method != "havokc":
         raise CliError(f"--segments: only for --method havokc, not {args.method}")
+    ny, nu = data.y.shape[1], data.u.shape[1]
+    if args.method in ("havokc", "dmdc") and args.rank is not None:
+        most = q * ny + p * nu if args.method == "havokc" else ny + nu   # the SVD's dimension
+        if args.rank > most:
+            raise CliError(f"--rank {args.rank}: at most {most} for --method {args.method} here "
+                           + (f"(the window of {q} output and {p} input delays)" if args.method == "havokc" else
+                              f"({ny} output(s) + {nu} input(s))"))
     if args.method == "havokc":
         if args.segments and not P:
             raise CliError(f"--segments {args.segments}: phase segments need the task period (--period)")
+        if args.segments > P:
+            raise CliError(f"--segments {args.segments}: at most the period's {P} samples")
         return HAVOKc(q=q, p=p, period=P, rank=args.rank, segments=args.segments)
     if args.method == "arx":
         return ARX(na=q, nb=p + 1, period=P)
     if args.method == "dmdc":
         return DMDc(rank=args.rank)
     if args.method == "era":
+        half = 2 * q   # ERA's Hankel matrix of its 4 q Markov parameters
+        if args.order is not None and args.order > min(half * ny, (half - 1) * nu):
+            raise CliError(f"--order {args.order}: at most {min(half * ny, (half - 1) * nu)} for --method era with "
+                           f"--delays {q}")
         return ERA(order=args.order, lags=q)
-    return N4SID(order=args.order, block_rows=args.block_rows)
+    block_rows = DEFAULT_BLOCK_ROWS if args.block_rows is None else args.block_rows
+    if args.order is not None and args.order > block_rows * ny:
+        raise CliError(f"--order {args.order}: at most --block-rows x outputs = {block_rows * ny}")
+    return N4SID(order=args.order, block_rows=block_rows)
+
+
+def _writable_target(path: Path, option: str, force: bool | None = None) -> None:
+    """CliError unless `path` can be (over)written: its folder exists, it is not a folder,
+    and (force False) it does not exist yet."""
+    if path.is_dir():
+        raise CliError(f"{path}: is a directory; {option} names the file to write")
+    parent = path.parent
+    if not parent.is_dir():
+        raise CliError(f"{path}: folder {parent} " + ("is a file" if parent.exists() else "does not exist")
+                       + f" ({option})")
+    if force is False and (path.exists() or path.is_symlink()):
+        raise CliError(f"{path}: exists; pass --force to replace it")
+
+
+def _load_data(results, inputs, outputs, resample):
+    """load_csv, its errors as CliError; a file that is not UTF-8 text named as such."""
+    import warnings
+    from models.sysid import DataError, load_csv
+    try:
+        with warnings.catch_warnings():   # numpy warns (on stderr) about a table without rows
+            warnings.simplefilter("ignore")
+            return load_csv(results, inputs, outputs, resample=resample)
+    except UnicodeDecodeError as e:
+        raise CliError(f"{results}: not UTF-8 text (byte {e.start}: {e.reason})") from None
+    except DataError as e:
+        raise CliError(str(e)) from None
 
 
 def cmd_identify(args) -> int:
-    from models.sysid import DataError, load_csv
+    from models.sysid import DataError
     out = Path(args.out)
-    if out.exists() and not args.force:
-        raise CliError(f"{out}: exists; pass --force to replace it")
+    target = out if out.suffix == ".npz" else out.with_suffix(out.suffix + ".npz")   # as np.savez writes it
+    _writable_target(target, "--out", force=args.force)
+    _check_options(args)
+    data = _load_data(args.results, args.input, args.output, args.resample)
+    k = round(args.dt / data.dt)
+    if k < 1 or abs(k * data.dt - args.dt) > 1e-9 * args.dt:
+        raise CliError(f"{args.results}: --dt {args.dt:g} s is not an integer multiple of the data's sample "
+                       f"period {data.dt:g} s")
     try:
-        data = load_csv(args.results, args.input, args.output, resample=args.resample)
-        data = data.resampled(args.dt) if args.dt else data
+        data = data.resampled(args.dt)
         identifier = build_identifier(args, data)
         model = identifier.fit(data).model
-    except (DataError, ValueError) as e:
-        raise CliError(str(e)) from None
-    saved = model.save(out)
+    except CliError:
+        raise
+    except (DataError, ValueError, MemoryError) as e:
+        text = str(e) or type(e).__name__
+        raise CliError(text if str(args.results) in text else f"{args.results}: {args.method}: {text}") from None
+    bad = model.non_finite_arrays()
+    if bad:
+        raise CliError(f"{args.results}: the {args.method} fit gave NaN or infinite values in array "
+                       f"{', '.join(map(repr, bad))}; {target} not written (is the data excited enough?)")
+    try:
+        saved = model.save(out)
+    except (OSError, ValueError) as e:
+        raise CliError(f"{target}: cannot write: {getattr(e, 'strerror', None) or e}") from None
     m = model.meta
     print(f"{args.method}: {model.nx} states, dt = {model.dt:g} s, "
           + (f"rank {m['rank']}, " if "rank" in m else "") + (f"order {m['order']}, " if "order" in m else "")
@@ -78,28 +189,78 @@ def cmd_identify(args) -> int:
     return 0
 
 
+def _names(meta: dict, key: str, model) -> list[str]:
+    names = meta.get(key)
+    if not (isinstance(names, list) and names and all(isinstance(n, str) for n in names)):
+        raise CliError(f"{model}: meta {key!r} must list the model's column names, got "
+                       f"{'nothing' if names is None else repr(names)[:60]} (a model file from cosim identify "
+                       "has it)")
+    return names
+
+
 def cmd_validate(args) -> int:
-    from models.sysid import DataError, load_csv, load_model, validation_figures
+    from models.sysid import DataError, HavokcModel, load_model, validation_figures
+    if not (math.isfinite(args.horizon) and args.horizon > 0):
+        raise CliError(f"--horizon: must be a number of seconds > 0, got {args.horizon:g}")
+    for option, path in (("--json", args.json), ("--plot", args.plot)):
+        if path:
+            _writable_target(Path(path), option)
     try:
         model = load_model(args.model)
-        meta = model.meta
-        data = load_csv(args.results, meta["input_names"], meta["output_names"], resample=args.resample)
+    except ValueError as e:
+        raise CliError(str(e)) from None
+    meta = model.meta
+    inputs, outputs = _names(meta, "input_names", args.model), _names(meta, "output_names", args.model)
+    if (len(inputs), len(outputs)) != (model.nu, model.ny):
+        raise CliError(f"{args.model}: meta names {len(inputs)} input(s) and {len(outputs)} output(s), the "
+                       f"model has {model.nu} and {model.ny}")
+    data = _load_data(args.results, inputs, outputs, args.resample)
+    try:
         data = data.resampled(model.dt)
+    except DataError as e:
+        raise CliError(str(e)) from None
+    steps = max(1, round(args.horizon / model.dt))
+    period = model.window.period if isinstance(model, HavokcModel) else 0   # its fast predict stays within one
+    if period and steps >= period:
+        raise CliError(f"--horizon {args.horizon:g} s: the model predicts less than one task period ahead "
+                       f"({period * model.dt:g} s, {args.model})")
+    first = model.first
+    if data.n < first + steps + 2:
+        raise CliError(f"{args.results}: {data.n} samples of {data.dt:g} s are too few for --horizon "
+                       f"{args.horizon:g} s ({steps} samples) after the model's first state (sample {first})")
+    constant = [name for j, name in enumerate(outputs) if np.ptp(data.y[first:, j]) == 0]
+    if constant:
+        raise CliError(f"{args.results}: output column {constant[0]!r} is constant from sample {first} on: "
+                       "the fit percentages (relative to its variation) are undefined")
+    try:
         figures = validation_figures(model, data, args.horizon)
-    except (DataError, ValueError, KeyError) as e:
-        raise CliError(f"{e}") from None
+    except (DataError, ValueError, MemoryError) as e:
+        raise CliError(f"{args.model} on {args.results}: {e}") from None
     series = figures.pop("_series")
+    undefined = [k for k in ("fit_1step", "fit_horizon", "fit_freerun") if not math.isfinite(figures[k])]
+    if undefined:
+        shown = ", ".join(f"{k} {figures[k]:.2f} %" for k in ("fit_1step", "fit_horizon", "fit_freerun")
+                          if k not in undefined)
+        raise CliError(f"{args.model} on {args.results}: {', '.join(undefined)} undefined: the prediction is not "
+                       f"finite (the model diverges to overflow){'; ' + shown if shown else ''}")
     report = {"model": str(args.model), "method": meta.get("method"), "data": str(args.results),
               "states": model.nx, "dt": model.dt, "fit_time_s": meta.get("fit_time_s"),
               "max_abs_eigenvalue": float(np.max(np.abs(model.eigenvalues()))) if model.nx <= 2000 else None,
               **figures}
+    written = []
+    try:
+        if args.json:
+            Path(args.json).write_text(json.dumps(report, indent=2, default=float) + "\n")
+            written.append(Path(args.json))
+        if args.plot:
+            plot_validation(Path(args.plot), data, model, series, report)
+    except OSError as e:
+        for f in written:      # nothing written by a refused command
+            f.unlink(missing_ok=True)
+        raise CliError(f"{e.filename or args.plot or args.json}: cannot write: {e.strerror or e}") from None
     print(f"{meta.get('method')} on {args.results}: fit_1step {figures['fit_1step']:.2f} %, "
           f"fit_horizon ({figures['horizon_s']:g} s) {figures['fit_horizon']:.2f} %, "
           f"fit_freerun {figures['fit_freerun']:.2f} %")
-    if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=2, default=float) + "\n")
-    if args.plot:
-        plot_validation(Path(args.plot), data, model, series, report)
     return 0
 
 
@@ -125,24 +286,29 @@ def add_parsers(sub) -> None:
     ide.add_argument("results", help="CSV with a time column (as written by cosim run)")
     ide.add_argument("--input", action="append", required=True, help="input column (repeat for several)")
     ide.add_argument("--output", action="append", required=True, help="output column (repeat for several)")
-    ide.add_argument("--method", required=True, choices=["havokc", "era", "n4sid", "dmdc", "arx"])
+    ide.add_argument("--method", required=True, choices=list(METHOD_OPTIONS))
     ide.add_argument("--out", required=True, help="model file (.npz)")
-    ide.add_argument("--dt", type=float, default=0.01, help="model sample period, s (block means; default 0.01)")
-    ide.add_argument("--delays", type=int, default=50, help="output delays q (HAVOKc, ARX) / OKID lags (ERA)")
-    ide.add_argument("--input-delays", type=int, default=None, help="past-input delays p (default: --delays)")
-    ide.add_argument("--period", default="0", help="task period in s for the periodic embedding, 'auto', or 0")
-    ide.add_argument("--rank", type=int, default=None, help="HAVOKc/DMDc rank (default: the rank rule)")
+    ide.add_argument("--dt", type=float, default=0.01,
+                     help="model sample period, s, > 0 (block means; a multiple of the data's; default 0.01)")
+    ide.add_argument("--delays", type=int, default=None,
+                     help=f"output delays q (HAVOKc, ARX) / OKID lags (ERA), >= 1 (default {DEFAULT_DELAYS})")
+    ide.add_argument("--input-delays", type=int, default=None,
+                     help="past-input delays p, >= 0 (HAVOKc, ARX; default: --delays)")
+    ide.add_argument("--period", default="0",
+                     help="task period in s for the periodic embedding (HAVOKc, ARX), 'auto', or 0 (none)")
+    ide.add_argument("--rank", type=int, default=None, help="HAVOKc/DMDc rank, >= 1 (default: the rank rule)")
     ide.add_argument("--segments", type=int, default=0,
                      help="HAVOKc with --period: task-phase segments of the dynamics (default 0: time-invariant)")
-    ide.add_argument("--order", type=int, default=None, help="ERA/N4SID order (default: Gavish-Donoho)")
-    ide.add_argument("--block-rows", type=int, default=20, help="N4SID block rows")
+    ide.add_argument("--order", type=int, default=None, help="ERA/N4SID order, >= 1 (default: Gavish-Donoho)")
+    ide.add_argument("--block-rows", type=int, default=None,
+                     help=f"N4SID block rows, >= 2 (default {DEFAULT_BLOCK_ROWS})")
     ide.add_argument("--resample", action="store_true", help="interpolate non-uniform samples onto a uniform grid")
     ide.add_argument("--force", action="store_true", help="replace an existing model file")
     ide.set_defaults(func=cmd_identify)
     val = sub.add_parser("validate", help="fit figures of a model on a results CSV")
     val.add_argument("model", help="model file (.npz) from cosim identify")
     val.add_argument("results", help="CSV with the model's input and output columns")
-    val.add_argument("--horizon", type=float, default=0.5, help="prediction horizon for fit_horizon, s")
+    val.add_argument("--horizon", type=float, default=0.5, help="prediction horizon for fit_horizon, s (> 0)")
     val.add_argument("--json", help="write the figures to this JSON file")
     val.add_argument("--plot", help="write a PNG of measured vs predicted output")
     val.add_argument("--resample", action="store_true", help="interpolate non-uniform samples onto a uniform grid")

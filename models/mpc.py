@@ -46,8 +46,17 @@ solver (dense active set, code-generated as self-contained C for the PLC FMU),
 warm-started from the previous solution (see _build for the active set); if that
 fails, the fallback solves of SOLVE_ATTEMPTS, each solution checked against the
 constraints. A safety layer clips whatever comes out to the limits and the rate;
-if every solve fails or an input is not finite, the command ramps the last safe
-value to zero at the rate limit and `status` says why.
+if every solve fails, the command computed is not finite, the reference is not
+finite or not plausible, or the measurement is lost (SampledMPC), the command
+ramps the last safe value to zero at the rate limit and `status` says why. The
+applied command is therefore in [0, F_cap] and within the rate limit of the last
+one by construction: every parameter must be finite (MpcSettings.check), the
+model's arrays too (SurrogateMPC), a non-finite candidate never reaches the clip
+(NaN passes through min/max), and the last command, from which the next is
+clipped, is always one that passed it. A measurement outside the plausible range
+(MpcSettings.y_plausible_min/max) is rejected like a non-finite one: it never
+enters the average of a sample period, so it cannot poison the periodic memory
+(one 1e300 N*m sample would otherwise stay in the window state for a period).
 """
 from __future__ import annotations
 
@@ -55,7 +64,7 @@ import contextlib
 import io
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from enum import IntEnum
 from typing import NamedTuple
 
@@ -68,12 +77,22 @@ from .sysid.model import WindowModel
 
 class MpcStatus(IntEnum):
     OK = 0
-    WARMING_UP = 1        # not yet enough history for the model's window: the warm-up feedback commands
-    SOLVER_FAILED = 2     # ramping the last safe command to zero
-    INPUT_NOT_FINITE = 3  # ramping the last safe command to zero
+    WARMING_UP = 1          # not yet enough history for the model's window: the warm-up feedback commands
+    SOLVER_FAILED = 2       # no usable command (every solve attempt failed, or the command computed was not
+                            # finite): ramping the last safe command to zero
+    INPUT_NOT_FINITE = 3    # a measurement of the sample period or the reference was NaN or infinite
+    INPUT_IMPLAUSIBLE = 4   # a measurement of the sample period or the reference was finite but outside
+                            # [y_plausible_min, y_plausible_max] (3 wins if both)
+    # 3 and 4 (SampledMPC): the rejected measurements are left out of the sample period's mean and the
+    # MPC goes on (on the last good sample held, if none is left); the command ramps to zero if the
+    # reference was rejected or no good measurement came for more than HOLD_SAMPLES periods
 
 
 MAX_MEMORY_SMOOTHING = 16   # samples: the C controller's fixed kernel buffer
+MAX_HORIZON_SAMPLES = 2000  # the QP's prediction matrices are N x N: a bound on what a horizon can cost to build
+HOLD_SAMPLES = 1   # sample periods in a row without a good measurement that the MPC runs on, on the last good
+                   # sample held, before the command ramps to zero (SampledMPC): one glitch is bridged, an
+                   # outage is not
 
 
 class SolveAttempt(NamedTuple):
@@ -206,21 +225,43 @@ class MpcSettings:
     disturbance_gain: float = 0.0    # 0..1, gain of the output disturbance estimate (DisturbanceEstimate);
                                      # 0 = none. With a clean sensor 1 halves the first cycle's error;
                                      # with the 0.05 N*m sensor of `mpc` it feeds the noise back
+    # N*m, the range a torque reading (and the reference) can physically take on the stand; a measurement
+    # outside it is a sensor or transmission fault and is rejected like a non-finite one (SampledMPC,
+    # status INPUT_IMPLAUSIBLE). The arm's own gravity torque at the shoulder is at most
+    # (m1 + m2) g l1 + m2 g l2 = 21 N*m (stretched out horizontally, models/arm_parameters.py) and the
+    # support adds at most a_contact F_cap = 0.2 m * 150 N = 30 N*m; +-60 N*m leaves 9 N*m for a payload
+    # and the task's accelerations (the 600 s identification run `sysid_long` measured -11.3..18.5 N*m)
+    y_plausible_min: float = -60.0
+    y_plausible_max: float = 60.0
 
     def check(self, dt: float) -> None:
+        for f in fields(self):   # NaN fails every comparison below but one: refuse non-finite numbers first
+            value = getattr(self, f.name)
+            if isinstance(value, (int, float)) and not math.isfinite(value):
+                raise ValueError(f"{f.name} must be finite, got {value}")
+        if not self.horizon > 0:
+            raise ValueError(f"horizon must be > 0 s, got {self.horizon}")
         n = round(self.horizon / dt)
         if n < 1:
             raise ValueError(f"horizon {self.horizon} s is shorter than the model's sample period {dt} s")
+        if n > MAX_HORIZON_SAMPLES:
+            raise ValueError(f"horizon {self.horizon:g} s is more than {MAX_HORIZON_SAMPLES} samples of {dt:g} s")
         if not 1 <= self.n_moves <= n:
             raise ValueError(f"n_moves must lie in 1..{n} (the horizon in samples), got {self.n_moves}")
+        if not self.soft_points >= 1:
+            raise ValueError(f"soft_points must be >= 1, got {self.soft_points}")
         for name in ("q_track", "F_cap", "rate_limit"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("r_move", "r_period", "warmup_gain", "r_move_settled", "r_period_settled"):
+        for name in ("r_move", "r_period", "warmup_gain", "r_move_settled", "r_period_settled", "w_slack",
+                     "w_slack_l1"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.y_min < self.y_max:
             raise ValueError(f"y_min {self.y_min} must be below y_max {self.y_max}")
+        if not self.y_plausible_min < self.y_plausible_max:
+            raise ValueError(f"y_plausible_min {self.y_plausible_min} must be below y_plausible_max "
+                             f"{self.y_plausible_max}")
         if not 0 <= self.disturbance_gain <= 1:
             raise ValueError(f"disturbance_gain must lie in 0..1, got {self.disturbance_gain}")
         if not 0 <= self.settle_ratio <= 1:
@@ -310,11 +351,15 @@ class SurrogateMPC:
             raise ValueError("the MPC needs a window model (HAVOKc, ARX or DMDc): its state is measured history")
         if model.nu != 1 or model.ny != 1:
             raise ValueError(f"the MPC needs one input and one output, the model has {model.nu} and {model.ny}")
+        model.check_finite("the MPC's model")
         settings.check(model.dt)
         self.model, self.s = model, settings
         self.dt = model.dt
         self.N = N = round(settings.horizon / model.dt)
         self.n_moves = nm = settings.n_moves
+        P = model.window.period
+        if P and N > P:   # before the N x N matrices (again in _baseline_terms, with the reason)
+            self._baseline_terms(P)
         Phi, Gamma = prediction_matrices(model, N)
         block = move_blocks(N, nm, settings.blocking)
         M = np.zeros((N, nm))
@@ -602,7 +647,11 @@ class SurrogateMPC:
         return self._apply(self.u_last + self.warmup_direction * self.s.warmup_gain * self.dt * (y - r))
 
     def _apply(self, u: float) -> float:
-        """Safety layer: the command u clipped to [0, F_cap] and the rate limit from the last one."""
+        """Safety layer: the command u clipped to [0, F_cap] and the rate limit from the last one.
+        A non-finite u is no command (min and max let NaN through): the last one ramps down,
+        status SOLVER_FAILED. u_last is always a command that passed here or a ramp from one."""
+        if not math.isfinite(u):
+            return self._ramp_down(MpcStatus.SOLVER_FAILED)
         du = self.du_max
         self.u_last = min(max(u, self.u_last - du, 0.0), self.u_last + du, self.s.F_cap)
         return self.u_last
@@ -724,7 +773,8 @@ class LearningSchedule:
     over more periods, and a lower move penalty lowers the floor. Back to fast, with
     a new period from the next sample, as soon as the current period's squared error
     exceeds UNSETTLE^2 times a whole period's at the lowest settled rms (a reference
-    step, a new task, a payload), or at a non-finite input (`reset`).
+    step, a new task, a payload). A sample whose measurement was rejected is not
+    accounted (SampledMPC).
     The C controller does the same sums in the same order."""
 
     UNSETTLE = 2.0   # rms error, relative to the lowest since settling, that restarts fast learning
@@ -787,9 +837,23 @@ class DisturbanceEstimate:
 class SampledMPC:
     """The controller as it runs on the stand: called at any fast rate, it averages the
     measured torque over each sample period, decides a command at each sample instant
-    and holds it, learning fast or slowly by the LearningSchedule. A non-finite
-    measurement is replaced in the history by the last finite one while the command
-    ramps to zero (status INPUT_NOT_FINITE)."""
+    and holds it, learning fast or slowly by the LearningSchedule.
+
+    Rejected measurements: a fast sample that is not finite, or finite but outside
+    [y_plausible_min, y_plausible_max], is left out of its period's mean, so it never
+    reaches the memory; if none of the period is left, the last good sample is held.
+    The MPC goes on with that sample (a mean of good values is a measurement; a held one
+    is used for at most HOLD_SAMPLES periods in a row, and the learning schedule and the
+    disturbance estimate skip it), and `status` says that values were rejected
+    (INPUT_NOT_FINITE, or INPUT_IMPLAUSIBLE if every rejected value was finite; either
+    takes precedence over the MPC's own status). The command ramps to zero, with that
+    status, once more than HOLD_SAMPLES periods in a row had no good value (a sensor
+    outage: the MPC would be blind), or at a sample whose reference is not finite or
+    outside the same range; it resumes with what it had learnt at the next good sample.
+    Ramping at every rejected value instead, as before, let one 10 ms glitch change the
+    commands by up to 40 N (two ramp steps) and the repetitive MPC repeated the dip from
+    period to period (and restarting the learning schedule there made the clean run
+    settle and the glitched one not: 39 N apart ten seconds later)."""
 
     def __init__(self, model: WindowModel, settings: MpcSettings = MpcSettings(), t0: float = 0.0):
         self.mpc = SurrogateMPC(model, settings)
@@ -797,13 +861,18 @@ class SampledMPC:
         self.schedule = LearningSchedule(model.window.period, settings.settle_ratio)
         self.disturbance = DisturbanceEstimate(settings.disturbance_gain)
         self.clock = SampleClock(model.dt, t0)
-        self._sum, self._count, self._bad = 0.0, 0, False
-        self._last_finite = 0.0
+        self._sum, self._count = 0.0, 0
+        self._rejected = MpcStatus.OK   # why a fast sample of this period was rejected (OK: none was)
+        self._last_good = 0.0           # the memory's newest sample (the last measured one, or held)
+        self._held = HOLD_SAMPLES       # periods in a row without a good value (no good value yet: as many
+                                        # as may be held, so that the first such period ramps)
+        self._flag = MpcStatus.OK       # the rejection status of the last sample instant
+        self._plausible = (settings.y_plausible_min, settings.y_plausible_max)
         self.command = 0.0
 
     @property
     def status(self) -> MpcStatus:
-        return self.mpc.status
+        return self._flag or self.mpc.status
 
     @property
     def settled(self) -> bool:
@@ -811,28 +880,38 @@ class SampledMPC:
 
     def step(self, t: float, y: float, r: float) -> float:
         """Feed the measurement at time t; returns the command to apply from t on."""
-        if math.isfinite(y):
+        lo, hi = self._plausible
+        if not math.isfinite(y):
+            self._rejected = MpcStatus.INPUT_NOT_FINITE
+        elif lo <= y <= hi:
             self._sum += y
             self._count += 1
-        else:
-            self._bad = True
+        elif not self._rejected:
+            self._rejected = MpcStatus.INPUT_IMPLAUSIBLE
         if not self.clock.due(t):
             return self.command
-        bad = self._bad or self._count == 0 or not math.isfinite(r)
-        mean = self._sum / self._count if self._count else self._last_finite
-        self._sum, self._count, self._bad = 0.0, 0, False
-        self._last_finite = mean
+        if self._count:
+            mean, self._held = self._sum / self._count, 0
+        else:
+            mean, self._held = self._last_good, min(self._held + 1, HOLD_SAMPLES + 1)
+        reference = (MpcStatus.INPUT_NOT_FINITE if not math.isfinite(r) else
+                     MpcStatus.OK if lo <= r <= hi else MpcStatus.INPUT_IMPLAUSIBLE)
+        flag = (MpcStatus.INPUT_NOT_FINITE if MpcStatus.INPUT_NOT_FINITE in (self._rejected, reference)
+                else self._rejected or reference)
+        self._sum, self._count, self._rejected = 0.0, 0, MpcStatus.OK
+        self._last_good, self._flag = mean, flag
         self.history.push_output(mean)
-        x = None if bad else self.history.state()
-        if bad:
-            self.schedule.reset()   # the weights follow at the next solve
-            self.disturbance.reset()
-            u = self.mpc._ramp_down(MpcStatus.INPUT_NOT_FINITE)
+        x = None if reference or self._held > HOLD_SAMPLES else self.history.state()
+        if reference or self._held > HOLD_SAMPLES:   # no reference, or no measurement for too long
+            u = self.mpc._ramp_down(flag)
         elif x is None:
             u = self.mpc.warm_up(mean, r)
         else:
-            self.mpc.set_settled(self.schedule.update(mean - r))
-            d = self.disturbance.update(mean, self.mpc.y_next)
+            if self._held:   # a held sample is no measurement: neither learnt from nor estimated on
+                d = self.disturbance.d
+            else:
+                self.mpc.set_settled(self.schedule.update(mean - r))
+                d = self.disturbance.update(mean, self.mpc.y_next)
             u = self.mpc.step(x, r, d, self.mpc.model.phase_at(t) if self.mpc.phased else None)
         self.history.push_command(u)
         self.command = u

@@ -219,6 +219,86 @@ def test_cli_refuses_nonuniform_sampling_and_unknown_columns(tmp_path):
     assert p.returncode == 2 and "no column 'F'" in p.stderr
 
 
+def prbs_csv(path, n=3000, u=None, y=None):
+    """A PRBS force and a first-order torque response at 10 ms, as `cosim run` writes them."""
+    rng = np.random.default_rng(7)
+    u0 = np.repeat(rng.choice([5.0, 35.0], n // 10 + 1), 10)[:n]
+    y0 = np.zeros(n)
+    for k in range(1, n):
+        y0[k] = 0.9 * y0[k - 1] - 0.02 * u0[k - 1]
+    write_csv(path, np.arange(n) * 0.01, {"F": u0 if u is None else u, "M1": y0 + 1e-3 * rng.normal(size=n)
+                                           if y is None else y})
+    return path
+
+
+IDENTIFY = ["--input", "F", "--output", "M1", "--out", "{tmp}/m.npz"]
+
+
+@pytest.mark.parametrize("method, extra, data, fragments", [
+    # silent acceptances of issue 21 (item 11), now errors naming the option, column or file
+    ("havokc", ["--rank", "0"], {}, ["--rank", ">= 1"]),
+    ("dmdc", ["--rank", "0"], {}, ["--rank"]),
+    ("arx", ["--dt", "0"], {}, ["--dt", "> 0"]),
+    ("dmdc", ["--period", "6"], {}, ["--period: only for --method havokc or arx, not dmdc"]),
+    ("n4sid", ["--delays", "10"], {}, ["--delays: only for --method havokc or arx or era, not n4sid"]),
+    ("havokc", ["--delays", "5"], {"u": np.full(3000, 20.0)}, ["{csv}", "'F'", "constant", "excitation"]),
+    ("dmdc", [], {"u": np.full(3000, 20.0)}, ["{csv}", "'F'", "excitation"]),
+    ("havokc", ["--delays", "5", "--period", "1"], {"u": np.tile(np.r_[np.full(50, 5.0), np.full(50, 35.0)], 30)},
+     ["{csv}", "'F'", "repeats exactly every period"]),
+    # opaque messages of item 12, now one line naming what is wrong
+    ("arx", ["--delays", "-5"], {}, ["--delays", ">= 1"]),
+    ("havokc", ["--period", "nan"], {}, ["--period"]),
+    ("arx", ["--dt", "0.1"], {"n": 5}, ["{csv}", "samples"]),
+    ("havokc", ["--delays", "5", "--rank", "500"], {}, ["--rank 500", "at most"]),
+    ("era", ["--delays", "5", "--order", "100"], {}, ["--order 100"]),
+])
+def test_cli_identify_refuses_what_it_used_to_accept_or_garble(tmp_path, capsys, method, extra, data, fragments):
+    """Exit 2, one line naming the CSV and the option or column and what was expected; no
+    model file written."""
+    from cosim.cli import main
+    n = data.pop("n", 3000)
+    csv = prbs_csv(tmp_path / "data.csv", n=n, **{k: v[:n] for k, v in data.items()})
+    argv = ["identify", str(csv), "--method", method, *(a.format(tmp=tmp_path) for a in IDENTIFY), *extra]
+    code = main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("cosim: error:"), err
+    missing = [f for f in (f.format(csv=csv) for f in fragments) if f not in err[0]]
+    assert not missing, (missing, err[0])
+    assert not (tmp_path / "m.npz").exists()
+
+
+def test_cli_validate_refuses_undefined_figures_and_odd_model_files(tmp_path, capsys):
+    """A constant output makes every fit percentage 0/0: exit 2 naming the CSV and the column
+    (it printed `fit nan %` with exit 0); a model file without its column names, with a NaN
+    matrix, or with a horizon of 0 s: exit 2 naming the file and the key or option (it said
+    `'input_names'`, or validated NaN)."""
+    from cosim.cli import main
+    csv = prbs_csv(tmp_path / "data.csv")
+    assert main(["identify", str(csv), "--method", "arx", "--delays", "3", *(a.format(tmp=tmp_path) for a in
+                                                                              IDENTIFY)]) == 0
+    model = tmp_path / "m.npz"
+    flat = prbs_csv(tmp_path / "flat.csv", y=np.full(3000, -2.5))
+    with np.load(model) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays["meta"]))
+    del meta["input_names"]
+    np.savez(tmp_path / "no_names.npz", **{**arrays, "meta": np.array(json.dumps(meta))})
+    A = arrays["A"].copy()
+    A[0, 0] = np.nan
+    np.savez(tmp_path / "nan.npz", **{**arrays, "A": A})
+    capsys.readouterr()
+    for argv, fragments in (([str(model), str(flat)], [str(flat), "'M1'", "constant"]),
+                            ([str(tmp_path / "no_names.npz"), str(csv)], ["no_names.npz", "'input_names'"]),
+                            ([str(tmp_path / "nan.npz"), str(csv)], ["nan.npz", "'A'", "NaN"]),
+                            ([str(model), str(csv), "--horizon", "0"], ["--horizon", "> 0"])):
+        code = main(["validate", *argv])
+        out = capsys.readouterr()
+        err = out.err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and all(f in err[0] for f in fragments), (argv, err)
+        assert "nan %" not in out.out
+    assert main(["validate", str(model), str(csv)]) == 0
+
+
 def test_csv_comment_lines_are_skipped_and_bad_files_named(tmp_path):
     """A recorded signal often starts with comments (the shipped support profile does)."""
     from models.sysid.data import DataError, read_columns

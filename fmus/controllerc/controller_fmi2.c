@@ -10,6 +10,13 @@
  *
  * All memory is allocated in fmi2Instantiate with the environment's allocator;
  * fmi2DoStep allocates nothing and touches no file. C99.
+ *
+ * F_cmd is finite, in [0, F_cap] and within the rate limit of the last command by
+ * construction, as in models/mpc.py: every Real parameter must be finite (and in
+ * range) to leave initialisation, a non-finite candidate command ramps the last
+ * one down instead of reaching the clip (fmin/fmax would drop a NaN, Python's
+ * min/max keep it: neither may decide), and M1_meas values that are not finite or
+ * outside [M1_plausible_min, M1_plausible_max] never enter the memory.
  */
 #if defined(__unix__) && !defined(_POSIX_C_SOURCE)
 #define _POSIX_C_SOURCE 199309L   /* clock_gettime for the solve_time output */
@@ -36,7 +43,9 @@ static double wall_seconds(void) { return 0.0; }
 
 #define SAMPLE_TOL 1e-6   /* fraction of a sample period a master's time may fall short of an instant */
 
-enum { STATUS_OK = 0, STATUS_WARMING_UP = 1, STATUS_SOLVER_FAILED = 2, STATUS_INPUT_NOT_FINITE = 3 };
+/* as models/mpc.py MpcStatus */
+enum { STATUS_OK = 0, STATUS_WARMING_UP = 1, STATUS_SOLVER_FAILED = 2, STATUS_INPUT_NOT_FINITE = 3,
+       STATUS_INPUT_IMPLAUSIBLE = 4 };
 enum { MODE_INSTANTIATED, MODE_INIT, MODE_STEP, MODE_TERMINATED, MODE_ERROR };
 
 /* A signal's last HISTORY samples in a ring, raw and smoothed (models/mpc.py, SmoothedHistory:
@@ -56,8 +65,11 @@ typedef struct {
     /* sampling */
     double t0, sum;          /* sample instants t0 + k*MODEL_DT, counted (a running sum drifts) */
     long long k_next;        /* index of the next sample instant */
-    int count, bad;
-    double last_finite;
+    int count;
+    int rejected;            /* why a fast sample of this period was rejected (a status; 0: none was) */
+    int held;                /* sample periods in a row without a good M1_meas (at most HOLD_SAMPLES + 1) */
+    int flag;                /* the rejection status of the last sample instant (0: none) */
+    double last_good;        /* the memory's newest sample (the last measured one, or held) */
     /* history: y_0 .. y_k and u_0 .. u_k (u_k = command applied now) */
     History y, u;
     int smooth_m;
@@ -201,7 +213,9 @@ static void schedule_update(Instance *c, double e) {
 
 static void reset_state(Instance *c, double t0) {
     c->t0 = t0; c->k_next = 0;
-    c->sum = 0.0; c->count = 0; c->bad = 0; c->last_finite = 0.0;
+    c->sum = 0.0; c->count = 0; c->rejected = 0; c->last_good = 0.0;
+    c->held = HOLD_SAMPLES;   /* no good value yet: the first period without one ramps */
+    c->flag = STATUS_OK;
     c->y.n = 0; c->y.head = HISTORY - 1; c->u.n = 0; c->u.head = HISTORY - 1;
     c->u_last = 0.0;
     memset(c->z, 0, sizeof c->z);
@@ -223,12 +237,21 @@ fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean tolDef, fmi2Real 
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component comp) { ((Instance *)comp)->mode = MODE_INIT; return fmi2OK; }
 
-/* The QP was generated for one configuration: refuse others with a clear message. */
+/* The QP was generated for one configuration: refuse others with a clear message. Every
+   comparison is written so that NaN fails it. */
 static int check_configuration(Instance *c) {
     char msg[256];
     const char *what = NULL;
-    if (fabs(c->real[VR_sample_period] - MODEL_DT) > 1e-9) what = "sample_period";
-    else if (fabs(c->real[VR_horizon] - GEN_HORIZON) > 1e-9) what = "horizon";
+    int k;
+    for (k = 0; k < N_VR; k++) {
+        if (VR_TYPE[k] == 'R' && VR_CAUSALITY[k] == 'p' && !isfinite(c->real[k])) {
+            snprintf(msg, sizeof msg, "ControllerC: parameter %s = %g: must be finite", VR_NAME[k], c->real[k]);
+            logf_(c, fmi2Error, msg);
+            return 0;
+        }
+    }
+    if (!(fabs(c->real[VR_sample_period] - MODEL_DT) <= 1e-9)) what = "sample_period";
+    else if (!(fabs(c->real[VR_horizon] - GEN_HORIZON) <= 1e-9)) what = "horizon";
     else if (c->integer[VR_n_moves] != N_MOVES) what = "n_moves";
     else if (c->integer[VR_soft_points] != GEN_SOFT_POINTS) what = "soft_points";
     else if (c->integer[VR_blocking] != GEN_BLOCKING) what = "blocking";
@@ -255,9 +278,11 @@ static int check_configuration(Instance *c) {
         !(c->real[VR_r_move] >= 0) || !(c->real[VR_r_period] >= 0) || !(c->real[VR_M1_min] < c->real[VR_M1_max]) ||
         !(c->real[VR_warmup_gain] >= 0) || !(c->real[VR_r_move_settled] >= 0) ||
         !(c->real[VR_r_period_settled] >= 0) || !(c->real[VR_settle_ratio] >= 0 && c->real[VR_settle_ratio] <= 1) ||
-        !(c->real[VR_disturbance_gain] >= 0 && c->real[VR_disturbance_gain] <= 1)) {
+        !(c->real[VR_disturbance_gain] >= 0 && c->real[VR_disturbance_gain] <= 1) ||
+        !(c->real[VR_M1_plausible_min] < c->real[VR_M1_plausible_max])) {
         logf_(c, fmi2Error, "ControllerC: F_cap, rate_limit, q_track must be > 0, r_move, r_period, r_move_settled, "
-              "r_period_settled and warmup_gain >= 0, settle_ratio and disturbance_gain in 0..1, M1_min < M1_max");
+              "r_period_settled and warmup_gain >= 0, settle_ratio and disturbance_gain in 0..1, M1_min < M1_max, "
+              "M1_plausible_min < M1_plausible_max");
         return 0;
     }
     return 1;
@@ -441,9 +466,11 @@ static double ramp_down(Instance *c, int status) {
     return c->u_last;
 }
 
-/* safety layer, as models/mpc.py _apply: u clipped to [0, F_cap] and the rate limit from the last one */
+/* safety layer, as models/mpc.py _apply: u clipped to [0, F_cap] and the rate limit from the last one;
+   a non-finite u is no command: the last one ramps down (u_last is always one that passed here) */
 static double apply_command(Instance *c, double u) {
     double du = c->weights[3];
+    if (!isfinite(u)) return ramp_down(c, STATUS_SOLVER_FAILED);
     u = fmax(fmax(u, c->u_last - du), 0.0);
     c->u_last = fmin(fmin(u, c->u_last + du), c->real[VR_F_cap]);
     return c->u_last;
@@ -461,11 +488,13 @@ static double mpc_decide(Instance *c, double r) {
     int i, j, n, flag, finite = 1;
     if (c->y.n < HISTORY || c->u.n < HISTORY)       /* warming up: the window is not full yet */
         return warm_up(c, c->y.raw[c->y.head], r);
-    schedule_update(c, c->y.raw[c->y.head] - r);
+    if (!c->held) {   /* a held sample is no measurement: neither learnt from nor estimated on */
+        schedule_update(c, c->y.raw[c->y.head] - r);
+        /* as models/mpc.py DisturbanceEstimate.update: the same operations in the same order */
+        if (c->real[VR_disturbance_gain] != 0.0 && isfinite(c->y_pred))
+            c->dist = c->dist + c->real[VR_disturbance_gain] * ((c->y.raw[c->y.head] - c->y_pred) - c->dist);
+    }
     set_learning_weights(c);
-    /* as models/mpc.py DisturbanceEstimate.update: the same operations in the same order */
-    if (c->real[VR_disturbance_gain] != 0.0 && isfinite(c->y_pred))
-        c->dist = c->dist + c->real[VR_disturbance_gain] * ((c->y.raw[c->y.head] - c->y_pred) - c->dist);
     window_state(c);
     c->arg[0] = c->x; c->arg[1] = &r; c->arg[2] = &c->u_last; c->arg[3] = c->weights;
     c->res[0] = c->z_out; c->res[1] = &c->u_next; c->res[2] = &c->violation; c->res[3] = &c->saturated;
@@ -498,20 +527,28 @@ static double mpc_decide(Instance *c, double r) {
 
 fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
     Instance *c = (Instance *)comp;
-    double y, r, mean, u;
-    int bad;
+    double y, r, mean, u, lo, hi;
+    int reference;
     (void)h; (void)noSetPrior;
     if (c->mode != MODE_STEP) { logf_(c, fmi2Error, "ControllerC: fmi2DoStep outside step mode"); return fmi2Error; }
     y = c->real[VR_M1_meas];
     r = c->real[VR_M1_ref];
-    if (isfinite(y)) { c->sum += y; c->count++; } else c->bad = 1;
+    lo = c->real[VR_M1_plausible_min];
+    hi = c->real[VR_M1_plausible_max];
+    /* as models/mpc.py SampledMPC.step: rejected values never enter the mean (3 wins over 4) */
+    if (!isfinite(y)) c->rejected = STATUS_INPUT_NOT_FINITE;
+    else if (y >= lo && y <= hi) { c->sum += y; c->count++; }
+    else if (!c->rejected) c->rejected = STATUS_INPUT_IMPLAUSIBLE;
     /* between samples: hold the command (as models/mpc.py SampleClock, tolerance 1e-6 of a period) */
     if (t < c->t0 + ((double)c->k_next - SAMPLE_TOL) * MODEL_DT) return fmi2OK;
     c->k_next = (long long)floor((t - c->t0) / MODEL_DT + SAMPLE_TOL) + 1;
-    bad = c->bad || c->count == 0 || !isfinite(r);
-    mean = c->count ? c->sum / c->count : c->last_finite;
-    c->sum = 0.0; c->count = 0; c->bad = 0;
-    c->last_finite = mean;
+    if (c->count) { mean = c->sum / c->count; c->held = 0; }
+    else { mean = c->last_good; if (c->held <= HOLD_SAMPLES) c->held++; }
+    reference = !isfinite(r) ? STATUS_INPUT_NOT_FINITE : (r >= lo && r <= hi) ? STATUS_OK : STATUS_INPUT_IMPLAUSIBLE;
+    c->flag = c->rejected == STATUS_INPUT_NOT_FINITE || reference == STATUS_INPUT_NOT_FINITE ? STATUS_INPUT_NOT_FINITE
+              : c->rejected ? c->rejected : reference;
+    c->sum = 0.0; c->count = 0; c->rejected = 0;
+    c->last_good = mean;
 #if PHASED
     {   /* the phase of this sample counted as in the training data (models/sysid HavokcModel.phase_at) */
         long long k = llround((t - PHASE_ORIGIN) / MODEL_DT) % PERIOD;
@@ -519,16 +556,14 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean no
     }
 #endif
     push(c, &c->y, mean);
-    if (bad) {
-        schedule_reset(c);   /* the weights follow at the next solve (mpc_decide) */
-        c->dist = 0.0;
-        u = ramp_down(c, STATUS_INPUT_NOT_FINITE);
+    if (reference || c->held > HOLD_SAMPLES) {   /* no reference, or no measurement for too long */
+        u = ramp_down(c, c->flag);
     } else {
         u = mpc_decide(c, r);
     }
     push(c, &c->u, u);
     c->real[VR_F_cmd] = u;
-    c->integer[VR_status] = c->status;
+    c->integer[VR_status] = c->flag ? c->flag : c->status;   /* a rejection takes precedence */
     c->integer[VR_settled] = c->settled;
     return fmi2OK;
 }

@@ -21,7 +21,14 @@ class ARX:
 
     def __init__(self, na: int = 10, nb: int | None = None, period: int = 0, ridge: float = 0.0,
                  center: bool = True):
-        self.na, self.nb, self.period, self.ridge = na, na if nb is None else nb, period, ridge
+        nb = na if nb is None else nb
+        if na < 1 or nb < 1:
+            raise ValueError(f"na (output delays) and nb (input coefficients) must be >= 1, got {na} and {nb}")
+        if period < 0:
+            raise ValueError(f"period must be >= 0 samples, got {period}")
+        if not ridge >= 0:
+            raise ValueError(f"ridge must be >= 0, got {ridge}")
+        self.na, self.nb, self.period, self.ridge = na, nb, period, ridge
         self.center = center
         self.model: WindowModel | None = None
 
@@ -31,6 +38,12 @@ class ARX:
         ny, nu = data.y.shape[1], data.u.shape[1]
         # the window holds u_{k-1}..u_{k-nb+1}; u_k enters directly: nb input coefficients
         flat = Window(self.na, self.nb - 1, ny, nu)
+        n_coef = flat.dim + nu
+        if data.n - P - flat.first - 1 < 2 * n_coef:
+            raise ValueError(f"{data.source}: {data.n} samples are too few for ARX with na = {self.na}, nb = {self.nb}"
+                             f"{f' and period {P}' if P else ''} ({n_coef} coefficients per output: at least "
+                             f"{2 * n_coef + P + flat.first + 1} samples)")
+        data.require_excitation(P)
         u_off, y_off = offsets(data, self.center and not P)
         du = periodic_difference(data.u - u_off, P)
         dy = periodic_difference(data.y - y_off, P)

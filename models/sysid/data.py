@@ -24,6 +24,8 @@ class IOData:
     t0: float = 0.0
 
     def __post_init__(self):
+        if len(self.u) == 0 or len(self.y) == 0:
+            raise DataError(f"{self.source}: no samples")
         self.u = np.asarray(self.u, float).reshape(len(self.u), -1)
         self.y = np.asarray(self.y, float).reshape(len(self.y), -1)
         if len(self.u) != len(self.y):
@@ -34,6 +36,8 @@ class IOData:
             self.output_names = [f"y{i}" for i in range(self.y.shape[1])]
         if not (np.all(np.isfinite(self.u)) and np.all(np.isfinite(self.y))):
             raise DataError(f"{self.source}: data contain NaN or infinite values")
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise DataError(f"{self.source}: sample period must be > 0 s, got {self.dt}")
 
     @property
     def n(self) -> int:
@@ -51,6 +55,24 @@ class IOData:
         return {"dt": self.dt, "input_names": self.input_names, "output_names": self.output_names,
                 "training_data": self.source, "training_sha256": self.sha256(), "training_samples": self.n}
 
+    def require_excitation(self, period: int = 0) -> None:
+        """DataError unless every input and output varies (with `period` > 0: varies from one
+        period to the next, what a periodic embedding identifies from). Constant data hold
+        no information about the dynamics: their fits divide by zero singular values and
+        give NaN matrices."""
+        if period and self.n <= period:
+            raise DataError(f"{self.source}: {self.n} samples of {self.dt:g} s do not cover one period "
+                            f"({period} samples)")
+        for kind, names, x in (("input", self.input_names, self.u), ("output", self.output_names, self.y)):
+            d = x[period:] - x[:-period] if period else x - x[:1]
+            for j, name in enumerate(names):
+                scale = max(float(np.max(np.abs(x[:, j]))), 1e-300)
+                if float(np.max(np.abs(d[:, j]))) <= 1e-12 * scale:
+                    what = (f"repeats exactly every period ({period} samples of {self.dt:g} s): its period "
+                            "differences, which a periodic model is identified from, are zero" if period else
+                            f"is constant ({x[0, j]:.6g})")
+                    raise DataError(f"{self.source}: {kind} column {name!r} {what}; no excitation to identify from")
+
     def head(self, n: int) -> "IOData":
         """The first n samples."""
         return replace(self, u=self.u[:n], y=self.y[:n])
@@ -59,6 +81,8 @@ class IOData:
         """Sample period `dt`, an integer multiple of the current one, by block means
         over each new sample interval: what a controller averaging its fast samples
         between its cycles sees, causal and free of aliasing of white noise."""
+        if not (np.isfinite(dt) and dt > 0):
+            raise DataError(f"{self.source}: model sample period must be > 0 s, got {dt}")
         k = round(dt / self.dt)
         if k < 1 or abs(k * self.dt - dt) > 1e-9 * dt:
             raise DataError(f"{self.source}: model sample period {dt} s is not an integer multiple of the data's "
@@ -66,6 +90,9 @@ class IOData:
         if k == 1:
             return self
         m = (self.n - 1) // k          # block j averages samples (j*k, j*k + k], ending at t = (j+1) k dt
+        if m < 3:
+            raise DataError(f"{self.source}: {self.n} samples of {self.dt:g} s give {m} block mean(s) of {dt:g} s; "
+                            "at least 3 are needed")
         sl = slice(1, 1 + m * k)
         mean = lambda x: x[sl].reshape(m, k, -1).mean(axis=1)
         return IOData(mean(self.u), mean(self.y), dt, self.input_names, self.output_names,
@@ -83,9 +110,19 @@ def load_csv(path: str | Path, inputs: list[str], outputs: list[str], resample: 
     if missing:
         raise DataError(f"{path}: no column {', '.join(repr(m) for m in missing)}; columns are "
                         f"{', '.join(n for n in names if n != 'time')}")
+    both = [c for c in inputs if c in outputs]
+    if both:
+        raise DataError(f"{path}: column {both[0]!r} is given as an input and as an output")
+    if len(set(inputs)) < len(inputs) or len(set(outputs)) < len(outputs):
+        raise DataError(f"{path}: a column is given twice among the inputs or the outputs")
     t = table[:, names.index("time")]
     if len(t) < 3:
         raise DataError(f"{path}: needs at least 3 samples, has {len(t)}")
+    for c in ["time", *inputs, *outputs]:
+        bad = np.nonzero(~np.isfinite(table[:, names.index(c)]))[0]
+        if len(bad):
+            raise DataError(f"{path}: column {c!r} has {len(bad)} NaN or infinite value(s), the first in data "
+                            f"row {bad[0] + 1}")
     steps = np.diff(t)
     dt = float(np.median(steps))
     if not dt > 0 or np.any(steps <= 0):

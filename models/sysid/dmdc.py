@@ -19,16 +19,27 @@ class DMDc:
     method = "dmdc"
 
     def __init__(self, rank: int | None = None, center: bool = True):
+        if rank is not None and rank < 1:
+            raise ValueError(f"rank must be >= 1 (or None: the Gavish-Donoho rule), got {rank}")
         self.rank, self.center = rank, center
         self.model: WindowModel | None = None
 
     def fit(self, data: IOData) -> "DMDc":
         t0 = time.perf_counter()
         ny, nu = data.y.shape[1], data.u.shape[1]
+        if data.n < 10 * (ny + nu) + 1:
+            raise ValueError(f"{data.source}: {data.n} samples are too few for DMDc with {ny} output(s) and {nu} "
+                             f"input(s) (at least {10 * (ny + nu) + 1})")
+        data.require_excitation()
         u_off, y_off, u, y = centered(data, self.center)
         Omega = np.vstack([y[:-1].T, u[:-1].T])
         U, S, Vt = np.linalg.svd(Omega, full_matrices=False)
-        r = self.rank or gavish_donoho_rank(S, Omega.shape)
+        r = self.rank if self.rank is not None else gavish_donoho_rank(S, Omega.shape)
+        if r > len(S):
+            raise ValueError(f"rank {r} outside 1..{len(S)} (outputs + inputs)")
+        if not S[r - 1] > 1e-12 * S[0]:
+            raise ValueError(f"{data.source}: rank {r} keeps a zero singular value (the outputs and inputs are "
+                             "linearly dependent): give a lower rank")
         G = y[1:].T @ Vt[:r].T @ np.diag(1 / S[:r]) @ U[:, :r].T
         A, B = G[:, :ny], G[:, ny:]
         meta = {"method": self.method, "rank": r, **data.provenance(), "fit_time_s": time.perf_counter() - t0}

@@ -45,6 +45,10 @@ class ERA:
     method = "era"
 
     def __init__(self, order: int | None = None, lags: int = 50, n_markov: int | None = None):
+        if lags < 1:
+            raise ValueError(f"lags (OKID observer lags) must be >= 1, got {lags}")
+        if order is not None and order < 1:
+            raise ValueError(f"order must be >= 1 (or None: the Gavish-Donoho rule), got {order}")
         self.order, self.lags = order, lags
         self.n_markov = n_markov or 4 * lags
         self.model: LatentModel | None = None
@@ -52,12 +56,21 @@ class ERA:
     def fit(self, data: IOData) -> "ERA":
         t0 = time.perf_counter()
         ny, nu = data.y.shape[1], data.u.shape[1]
+        n_coef = nu + self.lags * (nu + ny)
+        if data.n - self.lags < 2 * n_coef:
+            raise ValueError(f"{data.source}: {data.n} samples are too few for OKID with {self.lags} lags "
+                             f"({n_coef} coefficients per output: at least {2 * n_coef + self.lags} samples)")
+        data.require_excitation()
         u_off, y_off, u, y = centered(data, True)
         Y, Yo = okid_markov(u, y, self.lags, self.n_markov)
         YY = Y.transpose(1, 2, 0)                                    # (ny, nu, n_markov + 1)
         half = self.n_markov // 2
-        if self.order:
+        if self.order is not None:
             r = self.order
+            r_max = min(half * ny, (half - 1) * nu)   # the Hankel matrix's smaller dimension
+            if r > r_max:
+                raise ValueError(f"order {r} outside 1..{r_max} (the Hankel matrix of {self.n_markov} Markov "
+                                 "parameters)")
         else:   # the Hankel singular values do not depend on the order asked for
             _, S = control.eigensys_realization(YY, r=1, m=half, n=half - 1)
             r = gavish_donoho_rank(S, (half * ny, half * nu))

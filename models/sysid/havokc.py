@@ -186,7 +186,13 @@ class HAVOKc:
     def __init__(self, q: int = 50, p: int | None = None, period: int = 0, rank: int | None = None,
                  center: bool = True, segments: int = 0):
         if q < 1:
-            raise ValueError(f"q must be >= 1, got {q}")
+            raise ValueError(f"q (output delays) must be >= 1, got {q}")
+        if p is not None and p < 0:
+            raise ValueError(f"p (input delays) must be >= 0, got {p}")
+        if period < 0:
+            raise ValueError(f"period must be >= 0 samples, got {period}")
+        if rank is not None and rank < 1:
+            raise ValueError(f"rank must be >= 1 (or None: the rank rule), got {rank}")
         if segments and not 1 <= segments <= period:
             raise ValueError(f"segments = {segments}: phase segments need a period and must lie in 1..period "
                              f"({period} samples)")
@@ -203,6 +209,7 @@ class HAVOKc:
         if data.n < window.first + 10 * (self.q + self.p):
             raise ValueError(f"{data.source}: {data.n} samples are too few for a window of "
                              f"{self.q}+{self.p} delays{f' and period {P}' if P else ''}")
+        data.require_excitation(P)
         # periodic models need no offsets: the differences remove any constant
         u_off, y_off = offsets(data, self.center and not P)
         du = periodic_difference(data.u - u_off, P)
@@ -211,9 +218,9 @@ class HAVOKc:
         ks = np.arange(flat.first, len(dy))
         H = flat.states(dy / sy, du / su, ks)
         U, S, Vt = np.linalg.svd(H, full_matrices=False)
-        r = self.rank or window_rank(H[:flat.q * ny], H[flat.q * ny:])
+        r = self.rank if self.rank is not None else window_rank(H[:flat.q * ny], H[flat.q * ny:])
         if not 1 <= r <= len(S):
-            raise ValueError(f"rank {r} outside 1..{len(S)}")
+            raise ValueError(f"rank {r} outside 1..{len(S)} (the window's dimension)")
         Ur, Sr, V = U[:, :r], S[:r], Vt[:r]
         Z = np.vstack([V[:, :-1], (du[ks[:-1]] / su).T])
         Xi = V[:, 1:] @ np.linalg.pinv(Z)
@@ -226,7 +233,7 @@ class HAVOKc:
         C_d = output_selector(flat)
         A, B, C, D = assemble_periodic(A_d, B_d, C_d, window) if P else (A_d, B_d, C_d, np.zeros((ny, nu)))
         meta = {"method": self.method, "delays_output": self.q, "delays_input": self.p, "period_samples": P,
-                "rank": r, "rank_rule": "given" if self.rank else
+                "rank": r, "rank_rule": "given" if self.rank is not None else
                 "all past-input directions + Gavish-Donoho threshold on the output window",
                 "singular_values": S[:min(len(S), 200)].tolist(), **data.provenance(),
                 "segments": self.segments, **({"phase_origin_s": data.t0} if self.segments else {}),

@@ -198,9 +198,35 @@ class LinearModel:
         _, X = self.states(data.head(k0 + 1))   # only the initial state is needed
         return np.arange(k0, data.n), self.simulate(data.u[k0:], X[:, 0])
 
+    # -- checks -----------------------------------------------------------------------
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every numeric array of the model by its name in the model file (extras as x_<name>)."""
+        return {"A": self.A, "B": self.B, "C": self.C, "D": self.D, "dt": np.float64(self.dt),
+                "u_offset": self.u_offset, "y_offset": self.y_offset,
+                **{f"x_{k}": np.asarray(v) for k, v in self.extras.items()}}
+
+    def non_finite_arrays(self) -> list[str]:
+        """Names of the arrays holding NaN or infinite values (a fit of data without
+        excitation gives them): such a model predicts nothing and a controller on it
+        would command NaN."""
+        return [name for name, a in self.arrays().items()
+                if np.asarray(a).dtype.kind in "fc" and not np.all(np.isfinite(a))]
+
+    def check_finite(self, where: str = "model") -> None:
+        """ValueError naming the first array with NaN or infinite values."""
+        bad = self.non_finite_arrays()
+        if bad:
+            a = np.asarray(self.arrays()[bad[0]])
+            n = int(np.size(a) - np.count_nonzero(np.isfinite(a)))
+            raise ValueError(f"{where}: array {bad[0]!r} has {n} NaN or infinite value(s)"
+                             + (f" (also {', '.join(map(repr, bad[1:]))})" if len(bad) > 1 else "")
+                             + ": not a usable model")
+
     # -- files ------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
+        """Write the model file; refuses a model with non-finite arrays (ValueError)."""
         path = Path(path)
+        self.check_finite(f"{path}: not written")
         extras = self.extras
         meta = {**self.meta, "model_class": type(self).__name__}
         np.savez_compressed(path, A=self.A, B=self.B, C=self.C, D=self.D, dt=np.float64(self.dt),
@@ -256,26 +282,81 @@ class WindowModel(LinearModel):
         return self.window.state(y, u)
 
 
+MODEL_ARRAYS = ("A", "B", "C", "D", "dt", "meta", "u_offset", "y_offset")
+
+
 def load_model(path: str | Path) -> LinearModel:
-    """Load a model saved by LinearModel.save (any method)."""
+    """Load a model saved by LinearModel.save (any method). A file that is not a model,
+    lacks an array, has inconsistent shapes or NaN/infinite values is refused with a
+    ValueError naming the file and the array."""
     from .havokc import HavokcModel
     path = Path(path)
     try:
         z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as e:
-        raise ValueError(f"{path}: not a model file: {e}") from None
-    for key in ("A", "B", "C", "D", "dt", "meta"):
-        if key not in z:
+        if not hasattr(z, "files"):
+            raise ValueError("a single array, not an .npz archive")
+        with z:
+            arrays = {k: z[k] for k in z.files}
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a directory, not a model file") from None
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read: {e.strerror or e}") from None
+    except Exception as e:   # whatever numpy and zipfile raise on bytes that are no .npz (BadZipFile, zlib ...)
+        raise ValueError(f"{path}: not a model file (.npz from cosim identify): {e}") from None
+    for key in MODEL_ARRAYS:
+        if key not in arrays:
             raise ValueError(f"{path}: model file lacks array {key!r}")
-    meta = json.loads(str(z["meta"]))
-    extras = {k[2:]: z[k] for k in z.files if k.startswith("x_")}
-    args = (z["A"], z["B"], z["C"], z["D"], float(z["dt"]))
-    kw = dict(meta=meta, u_offset=z["u_offset"], y_offset=z["y_offset"])
+    for key, a in arrays.items():
+        if key == "meta":
+            continue
+        if a.dtype.kind not in "biuf":
+            raise ValueError(f"{path}: array {key!r} is not numeric (dtype {a.dtype})")
+        n_bad = int(a.size - np.count_nonzero(np.isfinite(a)))
+        if n_bad:
+            raise ValueError(f"{path}: array {key!r} has {n_bad} NaN or infinite value(s) of {a.size}: not a usable "
+                             "model (identified from data without excitation?)")
+    try:
+        meta = json.loads(str(arrays["meta"]))
+    except ValueError as e:
+        raise ValueError(f"{path}: array 'meta' is not JSON: {e}") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: array 'meta' is not a JSON object")
+    dt = arrays["dt"]
+    if dt.size != 1 or not float(dt.ravel()[0]) > 0:
+        raise ValueError(f"{path}: array 'dt' must be one sample period > 0 s, got {dt.ravel()[:3].tolist()}")
+    _check_shapes(path, arrays)
+    extras = {k[2:]: v for k, v in arrays.items() if k.startswith("x_")}
+    args = (arrays["A"], arrays["B"], arrays["C"], arrays["D"], float(dt.ravel()[0]))
+    kw = dict(meta=meta, u_offset=arrays["u_offset"], y_offset=arrays["y_offset"])
     cls = meta.get("model_class", "LinearModel")
-    if cls == "HavokcModel":
-        return HavokcModel.from_arrays(*args, extras=extras, **kw)
-    if cls == "WindowModel":
-        return WindowModel(*args, window=Window(**meta["window"]), **kw)
-    if cls == "LatentModel":
-        return LatentModel(*args, K=extras["K"], Kf=extras.get("Kf"), **kw)
-    return LinearModel(*args, **kw)
+    try:
+        if cls == "HavokcModel":
+            model = HavokcModel.from_arrays(*args, extras=extras, **kw)
+        elif cls == "WindowModel":
+            model = WindowModel(*args, window=Window(**meta["window"]), **kw)
+        elif cls == "LatentModel":
+            model = LatentModel(*args, K=extras["K"], Kf=extras.get("Kf"), **kw)
+        else:
+            model = LinearModel(*args, **kw)
+    except KeyError as e:
+        raise ValueError(f"{path}: a {cls} needs {'array x_' if e.args[0] not in meta else 'meta key '}"
+                         f"{e.args[0]!r}, which the file lacks") from None
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{path}: not a consistent {cls}: {e}") from None
+    if isinstance(model, WindowModel) and model.window.dim != model.nx:
+        raise ValueError(f"{path}: meta 'window' describes {model.window.dim} states, array 'A' has {model.nx}")
+    return model
+
+
+def _check_shapes(path: Path, a: dict) -> None:
+    """A (n x n), B (n x nu), C (ny x n), D (ny x nu), u_offset (nu), y_offset (ny)."""
+    A, B, C, D = (np.atleast_2d(a[k]) for k in "ABCD")
+    n = A.shape[0]
+    expected = {"A": (n, n), "B": (n, B.shape[1]), "C": (C.shape[0], n), "D": (C.shape[0], B.shape[1])}
+    for key, shape in expected.items():
+        got = np.atleast_2d(a[key]).shape
+        if a[key].ndim > 2 or got != shape:
+            raise ValueError(f"{path}: array {key!r} has shape {a[key].shape}, expected {shape} (A is {A.shape})")
+    for key, size in (("u_offset", B.shape[1]), ("y_offset", C.shape[0])):
+        if a[key].size != size:
+            raise ValueError(f"{path}: array {key!r} has {a[key].size} values, expected {size}")

@@ -52,6 +52,10 @@ class N4SID:
     method = "n4sid"
 
     def __init__(self, order: int | None = None, block_rows: int = 20, center: bool = True):
+        if block_rows < 2:
+            raise ValueError(f"block_rows must be >= 2, got {block_rows}")
+        if order is not None and order < 1:
+            raise ValueError(f"order must be >= 1 (or None: the Gavish-Donoho rule), got {order}")
         self.order, self.block_rows, self.center = order, block_rows, center
         self.model: LatentModel | None = None
 
@@ -62,12 +66,16 @@ class N4SID:
         i = self.block_rows
         j = data.n - 2 * i + 1
         if j < 10 * i * (nu + ny):
-            raise ValueError(f"{data.source}: {data.n} samples are too few for {i} block rows")
+            raise ValueError(f"{data.source}: {data.n} samples are too few for {i} block rows (at least "
+                             f"{10 * i * (nu + ny) + 2 * i - 1})")
+        data.require_excitation()
         H = lambda x, first, rows: block_hankel(x, first, rows, j - 1)   # one column spare for the shift
         Up, Uf, Yp, Yf = H(u, 0, i), H(u, i, i), H(y, 0, i), H(y, i, i)
         O_i = _oblique(Yf, Uf, np.vstack([Up, Yp]))
         Us, s, _ = np.linalg.svd(O_i, full_matrices=False)
-        order = self.order or gavish_donoho_rank(s, O_i.shape)
+        order = self.order if self.order is not None else gavish_donoho_rank(s, O_i.shape)
+        if order > min(i * ny, len(s)):
+            raise ValueError(f"order {order} outside 1..{min(i * ny, len(s))} (block rows x outputs)")
         G = Us[:, :order] * np.sqrt(s[:order])                                # Gamma_i
         O_im1 = _oblique(H(y, i + 1, i - 1), H(u, i + 1, i - 1), np.vstack([H(u, 0, i + 1), H(y, 0, i + 1)]))
         X_i = np.linalg.lstsq(G, O_i, rcond=None)[0]
