@@ -309,8 +309,7 @@ class Component:
         self._getters = [(self._bare_function(f"fmi2Get{t}"), c, b.vr, ctypes.c_size_t(b.n), b.values, t)
                          for t, b in self.outputs.items() if t != "String"]
         self._strings = self.outputs.get("String")     # recorded String outputs: fmpy's (slow) path
-        self._publish = [(b.published, b.array) for t, b in self.outputs.items()
-                         if t != "String" and b.published is not None and b.n]
+        self._publish = [(b.published, b.array) for b in self.outputs.values() if b.published is not None and b.n]
         self._raw_do_step = self._bare_function("fmi2DoStep")   # (c, fmi2Real, fmi2Real, fmi2Boolean)
         self._step_size, self._step_c = None, None
         self._c = c
@@ -362,13 +361,10 @@ class Component:
         if self._strings is not None:
             b = self._strings
             values = self.call("fmi2GetString", self.fmu.getString, list(b.vr), time=time)
-            b.array = np.array([v.decode("utf-8", "replace") if isinstance(v, bytes) else v for v in values],
-                               dtype=object)
+            b.array[:] = [v.decode("utf-8", "replace") if isinstance(v, bytes) else v for v in values]
 
     def publish(self) -> None:
         """Make the outputs last read visible: the other components' inputs and the recorder
         read the arena."""
         for published, own in self._publish:
             published[:] = own
-        if self._strings is not None and self._strings.published is not None:
-            self._strings.published[:] = self._strings.array

@@ -46,6 +46,7 @@ from .config import Scenario, ScenarioError
 from .connections import check_fit, plan_links
 from .manipulators import EventSchedule
 from .observers import Recorder
+from .signals import StopFlag
 
 
 @dataclass
@@ -95,7 +96,7 @@ class Master:
                 raise ScenarioError(sc.path, f"components.{name}.step",
                                     f"stop - start = {sc.stop - sc.start:g} s is not a whole number of "
                                     f"{name}'s steps of {spec.step} s")
-        period = reduce(math.lcm, multiples.values(), 1)
+        period = self.period = reduce(math.lcm, multiples.values(), 1)
         if period > 1_000_000:
             raise ScenarioError(sc.path, "components", f"step multiples {multiples} repeat only every "
                                                          f"{period} base steps; choose commensurate steps")
@@ -209,7 +210,7 @@ class Master:
         schedule = self._schedule()
         period = len(schedule)
         jacobi = sc.coupling == "jacobi"
-        stop = stop if stop is not None else _NEVER
+        stop = stop if stop is not None else StopFlag()     # never set: runs to the end
         event_ticks = set(events.ticks)
         comps = self.components
         # stale[i]: component i's inputs may differ from what it was last given
@@ -231,7 +232,7 @@ class Master:
                             stale[j] = True
                 if n % every == 0:
                     recorder.sample()
-                if stop:
+                if stop.signum:
                     raise KeyboardInterrupt
                 if n in event_ticks:
                     events.apply(n, t, comps)   # events set unconnected inputs only (connections.check_fit)
@@ -317,8 +318,7 @@ class Master:
         """Due components for each tick modulo the least common multiple of the step multiples:
         (component, copies, step, index, indices of the components its published outputs feed,
         indices of those that take its fresh outputs in Gauss-Seidel)."""
-        multiples = self.multiples
-        period = reduce(math.lcm, multiples.values(), 1)
+        multiples, period = self.multiples, self.period
         index = {name: i for i, name in enumerate(self.components)}
         fed = {name: tuple(sorted({index[con.dst[0]] for con in self.sc.connections if con.src[0] == name}))
                for name in self.components}
@@ -340,14 +340,6 @@ class Master:
     def close(self, fatal_component: str | None = None) -> None:
         for name, c in self.components.items():
             c.terminate_and_free(fatal=(name == fatal_component))
-
-
-class _Never:
-    def __bool__(self) -> bool:
-        return False
-
-
-_NEVER = _Never()
 
 
 def _copy(copies) -> None:

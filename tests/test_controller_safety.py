@@ -12,23 +12,11 @@ import pytest
 
 from build_fmus import MODEL_DATA, MODEL_FILE
 from models.mpc import HOLD_SAMPLES, MpcSettings, MpcStatus, SampledMPC, SurrogateMPC
-from models.sysid import HAVOKc, IOData, load_model
+from models.sysid import HAVOKc, load_model
 
 BAD = (math.nan, math.inf, -math.inf, 1e300, -1e300)   # at every input and every Real parameter
 NOT_FINITE, IMPLAUSIBLE = int(MpcStatus.INPUT_NOT_FINITE), int(MpcStatus.INPUT_IMPLAUSIBLE)
 
-
-@pytest.fixture(scope="module")
-def small_model():
-    """A small periodic surrogate (force -> torque), sample period 10 ms, period 40 samples."""
-    rng = np.random.default_rng(3)
-    n, P = 4000, 40
-    u = np.clip(20 + 15 * np.sign(rng.normal(size=n)), 0, 150)
-    y = np.zeros(n)
-    for k in range(1, n):
-        y[k] = 0.8 * y[k - 1] - 0.2 * 0.2 * u[k - 1]
-    y += 3 * np.sin(2 * np.pi * np.arange(n) / P) + 0.01 * rng.normal(size=n)
-    return HAVOKc(q=8, p=8, period=P).fit(IOData(u, y, 0.01)).model
 
 
 @pytest.fixture(scope="module")

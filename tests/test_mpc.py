@@ -21,19 +21,6 @@ def default_time_invariant():
     return load_model(MODEL).time_invariant()
 
 
-@pytest.fixture(scope="module")
-def small_model():
-    """A small surrogate (force -> torque, a lagged negative gain plus a periodic part)
-    identified like the real one, so that property tests run fast."""
-    rng = np.random.default_rng(3)
-    n, P = 4000, 40
-    u = np.clip(20 + 15 * np.sign(rng.normal(size=n)), 0, 150)
-    y = np.zeros(n)
-    for k in range(1, n):
-        y[k] = 0.8 * y[k - 1] - 0.2 * 0.2 * u[k - 1]
-    y += 3 * np.sin(2 * np.pi * np.arange(n) / P) + 0.01 * rng.normal(size=n)
-    return HAVOKc(q=8, p=8, period=P).fit(IOData(u, y, 0.01)).model
-
 
 values = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-1e3, 1e3))
 
