@@ -104,6 +104,7 @@ class Scenario:
     warnings: list[str] = field(default_factory=list)   # accepted, but worth saying (summary.json)
     files: list[Path] = field(default_factory=list)     # every file read: the system, then the chain, root first
     origins: dict[str, str] = field(default_factory=dict)   # key ("scenario.record", "metrics.<role>") -> its file
+    shared: dict = field(default_factory=dict)   # (comp, var) -> cosim.shared.Shared: the members present
 
     def file_of(self, key: str) -> str:
         """The file that set a [scenario] or [metrics] key (the scenario file if unknown)."""
@@ -217,11 +218,13 @@ SCENARIO_KEYS = {"name", "description", "system", "start", "stop", "step", "coup
 OWN_KEYS = {"name", "base"}     # not inherited
 
 
-def _chain(path: Path) -> list[_Table]:
-    """The scenario file and its bases, as documents, the root base first."""
+def _chain(path: Path, document: dict | None = None) -> list[_Table]:
+    """The scenario file and its bases, as documents, the root base first; `document`: the
+    named file's content, already parsed (a scenario built in code, named `path`)."""
     chain, seen = [], []
     while True:
-        doc = _Table(_load_toml(path, "scenario"), path)
+        doc = _Table(document if document is not None else _load_toml(path, "scenario"), path)
+        document = None
         doc.check_keys(TOP_KEYS)
         sc = doc.table("scenario")
         sc.check_keys(SCENARIO_KEYS)
@@ -239,14 +242,18 @@ def _chain(path: Path) -> list[_Table]:
 
 
 def load_scenario(name_or_path: str | Path, fmu_dir: Path | None = None,
-                  record: list[str] | None = None, realtime: float | None = None) -> Scenario:
+                  record: list[str] | None = None, realtime: float | None = None,
+                  document: dict | None = None) -> Scenario:
     """The scenario, its bases and system, checked. `fmu_dir`: take every component's FMU
     from that folder, by its file name; `record`: record these 'Component.variable' names
     instead of the file's list (overrides in code, e.g. for a build; errors name
     `--fmu-dir` / `--record`); `realtime`: pace the run at this real-time factor
-    (`--realtime` / `--rtf`), as `realtime = true` and `rtf` in [scenario] would."""
-    path = resolve_scenario_path(name_or_path)
-    chain = _chain(path)
+    (`--realtime` / `--rtf`), as `realtime = true` and `rtf` in [scenario] would.
+    `document`: the content of the scenario file as tomllib would give it, for a scenario
+    built in code (cosim.build.ScenarioBuilder); `name_or_path` then names it in messages,
+    and its relative paths are relative to that name's folder."""
+    path = Path(name_or_path) if document is not None else resolve_scenario_path(name_or_path)
+    chain = _chain(path, document)
     sc = _Merged([d.table("scenario") for d in chain], own=OWN_KEYS)
     components: dict[str, ComponentSpec] = {}
     warnings: list[str] = []
@@ -346,7 +353,7 @@ def load_scenario(name_or_path: str | Path, fmu_dir: Path | None = None,
         _variable_ref(metrics_t, k, ref)
 
     from .shared import apply_shared, chain_overrides
-    apply_shared(shared, *chain_overrides(chain), components, parameters, events)
+    shared_members = apply_shared(shared, *chain_overrides(chain), components, parameters, events)
     origins = {f"scenario.{k}": str(f) for k, f in sc.origin.items()}
     origins |= {f"metrics.{k}": str(f) for k, f in metrics_t.origin.items()}
     for (comp, var), (file, key) in references(origins, path, connections.values(), parameters, events, record,
@@ -360,7 +367,8 @@ def load_scenario(name_or_path: str | Path, fmu_dir: Path | None = None,
                     step=step, coupling=coupling, seed=sc.get("seed", int, 0), record=record,
                     record_every=record_every, events=events, metrics=metrics,
                     metrics_from=metrics_from, realtime=paced, rtf=rtf, warnings=warnings,
-                    files=([system_path] if system_path else []) + [d.file for d in chain], origins=origins)
+                    files=([system_path] if system_path else []) + [d.file for d in chain], origins=origins,
+                    shared=shared_members)
 
 
 def references(origins: dict, path: Path, connections, parameters: dict, events: list, record: list | None,

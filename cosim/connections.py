@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .components import Component, IOBlock
+from .components import Component, IOBlock, Variable
 from .config import Connection, Scenario, ScenarioError
 
 SETTABLE_AT_START = {"parameter", "input"}
@@ -102,19 +102,9 @@ def check_fit(scenario: Scenario, components: dict[str, Component]) -> list[str]
                                          "the connection would overwrite this value")
 
     for ev in scenario.events:
-        comp, name = ev.target
-        v = var(comp, name, "event target", ev.source)
-        if v is None:
-            continue
-        file, key = ev.source
-        if (comp, name) in connected:
-            raise ScenarioError(file, key, f"{comp}.{name} is connected; an event would be overwritten")
-        if not (v.causality == "input" or (v.causality == "parameter" and v.variability == "tunable")):
-            raise ScenarioError(file, key, f"{comp}.{name} is a {v.variability} {v.causality}; events can set "
-                                           "inputs and tunable parameters only")
-        if not _value_fits(v.type, ev.value):
-            raise ScenarioError(file, key, f"{comp}.{name} is {v.type}; expected {_expected(v.type)}, "
-                                           f"got {ev.value!r}")
+        v = var(*ev.target, "event target", ev.source)
+        if v is not None:
+            check_settable(v, ev.target, ev.value, connected, ev.source)
 
     for j, r in enumerate(scenario.record or []):
         comp, name = r.split(".", 1)
@@ -136,6 +126,22 @@ def check_fit(scenario: Scenario, components: dict[str, Component]) -> list[str]
         text, (file, key) = msgs[0]
         raise ScenarioError(file, key, f"{comp} ({spec.fmu.name}): {text}")
     return warnings
+
+
+def check_settable(v: Variable, ref: tuple[str, str], value, connected: dict, source: tuple[str, str],
+                   by: tuple[str, str] = ("an event", "events")) -> None:
+    """What may be set while a run goes on (a scenario event, cosim.simulation.Simulation.set):
+    an input that no connection feeds, or a tunable parameter, to a value of its type.
+    Raises ScenarioError(source) naming the port; `by`: what sets it, as one and as many."""
+    comp, name = ref
+    file, key = source
+    if ref in connected:
+        raise ScenarioError(file, key, f"{comp}.{name} is connected; {by[0]} would be overwritten")
+    if not (v.causality == "input" or (v.causality == "parameter" and v.variability == "tunable")):
+        raise ScenarioError(file, key, f"{comp}.{name} is a {v.variability} {v.causality}; {by[1]} can set "
+                                       "inputs and tunable parameters only")
+    if not _value_fits(v.type, value):
+        raise ScenarioError(file, key, f"{comp}.{name} is {v.type}; expected {_expected(v.type)}, got {value!r}")
 
 
 def _norm_type(t: str) -> str:

@@ -216,46 +216,63 @@ class Master:
                              "loop through the initial outputs?); the simulation starts from the last sweep")
 
     # -- the loop -----------------------------------------------------------------------
+    # One run is start(), then advance() as often as wanted, which steps base ticks until a
+    # given tick (the whole run in one call, or one tick per call: the same operations in the
+    # same order, so the same numbers), then finish(). Between two calls the master rests at a
+    # tick boundary n: every value visible at t_n is published and row n (if n is a recorded
+    # row) is recorded; nothing has stepped from t_n yet, so a value set on an FMU now (an
+    # event, cosim.simulation.Simulation.set) reaches every component that steps from t_n on.
     def run(self, progress=None, stop=None) -> tuple[RunOutcome, Recorder]:
         """Step from start to stop. An FMU error, or `stop` becoming true (cosim.signals.StopFlag),
         ends the run early at a step boundary; what was recorded is kept."""
+        self.start(progress=progress, stop=stop)
+        self.advance(self.sc.n_steps)
+        return self.finish()
+
+    def start(self, progress=None, stop=None) -> None:
+        """Initialise if not yet done, and rest at tick 0 with row 0 recorded."""
         if not self._ready:
             self.initialize()
         sc = self.sc
-        h, n_steps, every = sc.step, sc.n_steps, sc.record_every
-        recorder = Recorder(self.arena, self.components, self.columns, sc.start, h, n_steps, every,
-                            spool=self.spool, label=sc.name)
-        events = EventSchedule(sc.events, sc.start, h)
-        self.events = events
-        schedule = self._schedule()
+        self.recorder = Recorder(self.arena, self.components, self.columns, sc.start, sc.step, sc.n_steps,
+                                 sc.record_every, spool=self.spool, label=sc.name)
+        self.events = EventSchedule(sc.events, sc.start, sc.step)
+        self._sched = self._schedule()
+        self._stop = stop if stop is not None else StopFlag()     # never set: runs to the end
+        self._progress = progress
+        # stale[i]: component i's inputs may differ from what it was last given
+        self._stale = [True] * len(self.components)
+        self.outcome = RunOutcome(False, sc.start, 0.0, self._setup_time, warnings=list(self.warnings))
+        self.pacer = Pacer(sc.step, sc.n_steps, sc.rtf) if sc.realtime else None
+        self.tick = 0            # the tick the master rests at: t = start + tick * step
+        self.ended = False
+        self._stopper: Component | None = None     # the component that asked to end the simulation
+        self.recorder.sample()   # row 0: the values after initialisation
+        if self.pacer is not None:
+            self.pacer.start()
+
+    def advance(self, n_end: int) -> bool:
+        """Step the ticks from self.tick up to n_end (at most the last); True while the run goes
+        on, False once it has ended (complete, an FMU error, an interrupt: self.outcome says which)."""
+        if self.ended:
+            return False
+        t_wall = wallclock.perf_counter()
+        sc = self.sc
+        start, h, n_steps, every = sc.start, sc.step, sc.n_steps, sc.record_every
+        n0 = self.tick
+        n_end = max(n0, min(n_end, n_steps))
+        schedule, stale, recorder, events = self._sched, self._stale, self.recorder, self.events
         period = len(schedule)
         jacobi = sc.coupling == "jacobi"
-        stop = stop if stop is not None else StopFlag()     # never set: runs to the end
-        event_ticks = set(events.ticks)
-        comps = self.components
-        # stale[i]: component i's inputs may differ from what it was last given
-        stale = [True] * len(comps)
-
-        outcome = RunOutcome(False, sc.start, 0.0, self._setup_time, warnings=list(self.warnings))
-        pacer = Pacer(h, n_steps, sc.rtf) if sc.realtime else None
-        self.pacer = pacer
-        t_wall = wallclock.perf_counter()
-        if pacer is not None:
-            pacer.start()
-        n = 0
+        stop, pacer, progress, comps = self._stop, self.pacer, self._progress, self.components
+        event_ticks = events.tick_set
+        outcome = self.outcome
+        n = n0
         due: tuple = ()
-        stopper = None        # the component that asked to end the simulation
         try:
-            for n in range(n_steps):
-                t = sc.start + n * h
+            for n in range(n0, n_end):
+                t = start + n * h
                 due = schedule[n % period]
-                if n:
-                    for c, _copies, _dt, _i, fed, _fed_fresh in due:      # their steps ended at t_n
-                        c.publish()
-                        for j in fed:
-                            stale[j] = True
-                if n % every == 0:
-                    recorder.sample()
                 if stop.signum:
                     raise KeyboardInterrupt
                 if pacer is not None:
@@ -283,34 +300,52 @@ class Master:
                             stale[j] = True
                 if progress is not None and n % 1000 == 999:
                     progress(1000)
+                # tick n + 1: the components whose steps end there publish, then its row
+                n1 = n + 1
+                for c, _copies, _dt, _i, fed, _fed_fresh in schedule[n1 % period]:
+                    c.publish()
+                    for j in fed:
+                        stale[j] = True
+                if n1 % every == 0:
+                    recorder.sample()
             else:
-                n = n_steps
-            outcome.complete = True
+                n = n_end
+            if n == n_steps:
+                outcome.complete = self.ended = True
         except StepDiscarded as e:
+            self.ended = True
             if e.terminated:
                 try:
-                    n, stopper = self._finish_terminated_tick(e, n, due), self.components[e.component]
+                    n, self._stopper = self._finish_terminated_tick(e, n, due), self.components[e.component]
                     outcome.complete = True
-                    outcome.terminated = {"component": e.component, "time": sc.start + n * h,
+                    outcome.terminated = {"component": e.component, "time": start + n * h,
                                           "last_successful_time": e.last_time}
                 except FMUError as e2:
                     outcome.error = e2
             else:
                 outcome.error = e
         except FMUError as e:
+            self.ended = True
             outcome.error = e
         except KeyboardInterrupt:
+            self.ended = True
             outcome.interrupted = True
-        if outcome.complete and n % every == 0 and recorder.rows == n // every:   # the row at the end time
-            for c in self._ending_at(n, stopper):
+        self.tick = n
+        if self.ended and outcome.terminated is not None and n % every == 0 and recorder.rows == n // every:
+            for c in self._ending_at(n, self._stopper):   # the row at the end time
                 c.publish()
             recorder.sample()
-        outcome.wall_time = wallclock.perf_counter() - t_wall
-        outcome.time_reached = sc.start + n * h   # every component has stepped at least this far
-        outcome.simulated = outcome.time_reached - sc.start
-        if progress is not None:
-            progress(None)
-        return outcome, recorder
+        outcome.time_reached = start + n * h   # every component has stepped at least this far
+        outcome.simulated = outcome.time_reached - start
+        outcome.wall_time += wallclock.perf_counter() - t_wall
+        return not self.ended
+
+    def finish(self) -> tuple[RunOutcome, Recorder]:
+        """The outcome and the recorder of the run (ended or not)."""
+        if self._progress is not None:
+            self._progress(None)
+            self._progress = None
+        return self.outcome, self.recorder
 
     def _finish_terminated_tick(self, e: StepDiscarded, n: int, due: tuple) -> int:
         """A component asked to end the simulation during tick n: the other due components finish

@@ -15,11 +15,26 @@ from .config import Event
 
 class EventSchedule:
     def __init__(self, events: list[Event], start: float, step: float):
+        self.start, self.step = start, step
         self._by_tick: dict[int, list[Event]] = defaultdict(list)
-        for ev in events:
-            self._by_tick[math.ceil((ev.time - start) / step - 1e-9)].append(ev)
-        self.ticks = sorted(self._by_tick)
+        self.tick_set: set[int] = set()      # the ticks that have events (the master's loop tests it)
         self.applied: list[dict] = []
+        for ev in events:
+            self.add(ev)
+
+    @property
+    def ticks(self) -> list[int]:
+        return sorted(self._by_tick)
+
+    def tick_of(self, time: float) -> int:
+        """The first tick at or after `time`."""
+        return math.ceil((time - self.start) / self.step - 1e-9)
+
+    def add(self, ev: Event) -> None:
+        """Schedule one more event (after those already at its tick)."""
+        tick = self.tick_of(ev.time)
+        self._by_tick[tick].append(ev)
+        self.tick_set.add(tick)
 
     def apply(self, tick: int, time: float, components: dict[str, Component]) -> None:
         for ev in self._by_tick.get(tick, ()):

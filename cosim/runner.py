@@ -38,50 +38,54 @@ def run_scenario(scenario_path, out: Path | None, force: bool = False, progress=
     ScenarioError on bad input (scenario, FMUs, output location, parameters an FMU refuses),
     results_dir.FallbackWritten if the results had to be written elsewhere.
 
-    The result is a structured array (time, then Comp.var fields) when `out` is None; with `out`
-    the recorder streams the table to disk next to it (cosim.spool) and the result is a
-    cosim.observers.SpooledResult read from there, valid as long as it is referenced."""
+    A cosim.simulation.Simulation run to its end in one call: the same code path as a
+    scenario stepped from Python. The result is a structured array (time, then Comp.var
+    fields) when `out` is None; with `out` the recorder streams the table to disk next to it
+    (cosim.spool) and the result is a cosim.observers.SpooledResult read from there, valid as
+    long as it is referenced."""
+    from .simulation import Simulation
     scenario = scenario_path if isinstance(scenario_path, Scenario) else load_scenario(scenario_path)
     spool = None
     if out is not None:
         results_dir.check(Path(out), force)
         spool = results_dir.existing_parent(Path(out))   # the table streams there while the run goes on
-    master = Master(scenario, spool)   # loads and checks the FMUs: ScenarioError on misfit
-    outcome, recorder, fatal = None, None, None
+    sim = Simulation(scenario, spool=spool)   # loads and checks the FMUs: ScenarioError on misfit
     try:
-        if stop:                       # a signal during set-up: nothing to run
-            outcome = RunOutcome(False, scenario.start, 0.0, 0.0, interrupted=True)
-        else:
-            try:
-                master.initialize()
-            except FMUError as e:      # refused before the first step: nothing computed
-                fatal = e.component if e.status == "fatal" else None
-                raise _initialisation_error(scenario, e) from None
-            outcome, recorder = master.run(progress=progress, stop=stop)
-            err = outcome.error
-            if err is not None:          # its traceback would keep the run's frames (and the recorder) alive
-                err.__traceback__ = None
-            fatal = err.component if err and err.status == "fatal" else None
+        if not stop:                   # else a signal during set-up: nothing to run
+            sim.run(progress=progress, stop=stop)
+    except (FMUError, KeyboardInterrupt):
+        pass                           # the outcome says so; what was computed is kept
     finally:
-        master.close(fatal_component=fatal)
-    result = recorder.result() if recorder is not None else None
-    summary = make_summary(scenario, master, outcome, result, stop)
-    if recorder is not None and recorder.relocations:
-        summary["warnings"] = summary["warnings"] + [f"results table could not be spooled to {r}; kept elsewhere"
-                                                     for r in recorder.relocations]
+        sim.close()
+    if not sim.started:
+        outcome = RunOutcome(False, scenario.start, 0.0, 0.0, interrupted=True)
+        return make_summary(scenario, sim.master, outcome, None, stop), None
+    recorder = sim.master.recorder
+    result = recorder.result()
+    summary = make_summary(scenario, sim.master, sim.outcome, result, stop)
+    summary["warnings"] += spool_warnings(recorder)
     if out is not None:
-        with deferred():
-            try:
-                results_dir.write(Path(out), lambda folder: _fill(folder, summary, result,
-                                                                  scenario.name if plots else None), scenario.name)
-            except results_dir.FallbackWritten as e:
-                if e.kept is None and recorder is not None and recorder.spool_folders:
-                    e.raw = recorder.keep_spool()     # nowhere to write results: the raw table stays
-                raise
+        write_results(Path(out), summary, recorder, result, scenario.name if plots else None)
     return summary, result
 
 
-def _initialisation_error(scenario: Scenario, e: FMUError) -> ScenarioError:
+def spool_warnings(recorder) -> list[str]:
+    return [f"results table could not be spooled to {r}; kept elsewhere" for r in recorder.relocations]
+
+
+def write_results(out: Path, summary: dict, recorder, result, plot_title: str | None) -> None:
+    """The results directory (cosim.results_dir.write): results.csv, summary.json, the plots
+    (titled `plot_title`; None: none)."""
+    with deferred():
+        try:
+            results_dir.write(out, lambda folder: _fill(folder, summary, result, plot_title), summary["scenario"])
+        except results_dir.FallbackWritten as e:
+            if e.kept is None and recorder.spool_folders:
+                e.raw = recorder.keep_spool()     # nowhere to write results: the raw table stays
+            raise
+
+
+def initialisation_error(scenario: Scenario, e: FMUError) -> ScenarioError:
     """An FMU that fails while it is set up and initialised refused what the scenario gave it:
     name the scenario key of the parameter its log names, else the key of its FMU."""
     said = [line for line in e.log if line.startswith("[error]") or line.startswith("[fatal]")]

@@ -116,11 +116,21 @@ def chain_overrides(chain) -> tuple[dict, dict]:
     return overrides, files
 
 
+def refuse_apart(ref: tuple[str, str], s: Shared, components, source: tuple[str, str], by: str) -> None:
+    """Raise the ScenarioError(source) for setting shared member `ref` apart while the run goes on
+    (`by`: an event, Simulation.set)."""
+    others = ", ".join(".".join(o) for o in s.members if o != ref and o[0] in components) or \
+        "no other component in this run"
+    raise ScenarioError(*source, f"{'.'.join(ref)} is the shared {s.name} (also {others}): {by} cannot change it "
+                                 "in one component")
+
+
 def apply_shared(shared: dict[str, Shared], overrides: dict, files: dict, components, parameters: dict,
-                 events: list[Event]) -> None:
+                 events: list[Event]) -> dict[tuple[str, str], Shared]:
     """Set every member of the components present (parameters: (comp, var) -> (value, source)),
     after the scenario's [shared] values (overrides, each set in files[name]); refuses a member
-    set apart."""
+    set apart. Returns the members present, each with its quantity."""
+    members: dict[tuple[str, str], Shared] = {}
     for name, value in overrides.items():
         file = files[name]
         if name not in shared:
@@ -142,7 +152,8 @@ def apply_shared(shared: dict[str, Shared], overrides: dict, files: dict, compon
                                           f"set `{s.name} = {v!r}` under [shared] to change it for all of them")
         for ev in events:
             if ev.target in present:
-                raise ScenarioError(*ev.source, f"{'.'.join(ev.target)} is the shared {s.name} (also "
-                                                f"{others(ev.target)}): an event cannot change it in one component")
+                refuse_apart(ev.target, s, components, ev.source, "an event")
         for m in present:
             parameters[m] = (s.value, s.source)
+            members[m] = s
+    return members
