@@ -83,6 +83,7 @@ class Simulation:
         self._stop: StopFlag | None = None
         self._started = False
         self._closed = False
+        self._live = False                    # initialised and not closed: the FMUs may be called
         self._fatal: str | None = None        # a component that returned fmi2Fatal (not freed)
         self._probes: dict[str, Any] = {}     # name -> a function reading its visible value
         self._targets: dict[str, tuple[Component, str, str]] = {}   # name -> (component, variable, type)
@@ -107,14 +108,16 @@ class Simulation:
             self._fatal = e.component if e.status == "fatal" else None
             raise initialisation_error(self.scenario, e) from None
         self._master.start(progress=self._progress, stop=self._stop)
-        self._started = True
+        self._started = self._live = True
 
     _progress = None
 
     def close(self) -> None:
         """Terminate and free the FMUs (once; the results stay readable)."""
         if not self._closed:
-            self._closed = True
+            self._closed, self._live = True, False
+            self._probes.clear()              # their FMU calls would reach freed instances
+            self._targets.clear()
             err = self._master.outcome.error if self._started else None
             fatal = err.component if err is not None and err.status == "fatal" else self._fatal
             self._master.close(fatal_component=fatal)
@@ -178,7 +181,8 @@ class Simulation:
         KeyboardInterrupt
             The run was interrupted (Ctrl-C, or the `stop` flag given to ``run``).
         """
-        if not self._started:
+        if not self._live:
+            self._check_open("step")
             self.initialize()
         m = self._master
         if m.advance(m.tick + n):
@@ -204,6 +208,7 @@ class Simulation:
         stop : cosim.signals.StopFlag, optional
             A flag that, once set (by a signal), ends the run at the next step as an interrupt.
         """
+        self._check_open("run")
         self._progress, self._stop = progress, stop
         if not self._started:
             self.initialize()
