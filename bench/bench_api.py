@@ -1,0 +1,138 @@
+#!/usr/bin/env python3
+"""Cost per step of the Python API against the batch loop of `cosim run`.
+
+On the first --seconds of `free` (the four plant FMUs, 1 ms base step), each timed
+on its own fresh, initialised Simulation, the stepping only, alternated --repeat times:
+
+1. batch: `Simulation.run()`, one call for the whole run (what `cosim run` does);
+2. stepwise: `while sim.step(): pass`, one base step per Python call;
+3. stepwise with a probe: as 2, plus `get("Task.M1")` and `get("Arm.phi1")` every step
+   (a script reading the plant at every step).
+4. software in the loop: as 2, plus every 10 ms a `get("Task.M1")` and a
+   `set("Cobot.F_cmd", ...)` of a PD law (examples/software_in_the_loop.py's pattern,
+   in a scenario where the cobot follows F_cmd); its own batch reference is the same
+   scenario with F_cmd held (the FMUs' work differs a little: the set triggers nothing
+   in the batch run).
+
+Prints the wall time per base step (best and median of the repeats), the ratio of
+each stepwise variant to the batch loop (best to best; goal for 2: <= 1.1), and whether
+2 gave the batch run's numbers bit for bit.
+
+    python -m bench.bench_api [--seconds 10] [--repeat 5]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+from cosim.cli import exit_process
+from cosim.config import load_scenario
+from cosim.simulation import Simulation
+
+
+def scenario(seconds: float, follow: bool = False):
+    sc = load_scenario("free")
+    sc.stop = sc.start + seconds
+    if follow:       # the cobot follows F_cmd (an unconnected input), as in software in the loop
+        value, source = sc.parameters[("Cobot", "mode")]
+        sc.parameters[("Cobot", "mode")] = (1, source)
+    return sc
+
+
+def batch(seconds: float, follow: bool = False):
+    with Simulation(scenario(seconds, follow)) as sim:
+        sim.initialize()
+        t0 = time.perf_counter()
+        sim.run()
+        wall = time.perf_counter() - t0
+        return wall, sim.results()
+
+
+def stepwise(seconds: float):
+    with Simulation(scenario(seconds)) as sim:
+        sim.initialize()
+        step = sim.step
+        t0 = time.perf_counter()
+        while step():
+            pass
+        wall = time.perf_counter() - t0
+        return wall, sim.results()
+
+
+def probed(seconds: float):
+    with Simulation(scenario(seconds)) as sim:
+        sim.initialize()
+        step, get = sim.step, sim.get
+        t0 = time.perf_counter()
+        while step():
+            get("Task.M1")
+            get("Arm.phi1")
+        wall = time.perf_counter() - t0
+        return wall, None
+
+
+def in_the_loop(seconds: float):
+    """A PD on the shoulder torque through the cobot force, every 10 ms."""
+    with Simulation(scenario(seconds, follow=True)) as sim:
+        sim.initialize()
+        step, get, set_ = sim.step, sim.get, sim.set
+        previous = get("Task.M1")
+        t0 = time.perf_counter()
+        while True:
+            m1 = get("Task.M1")
+            force = min(150.0, max(0.0, -5.0 * (m1 + 4.0) - 0.05 * (m1 - previous) / 0.01))
+            previous = m1
+            set_("Cobot.F_cmd", force)
+            if not step(10):
+                break
+        wall = time.perf_counter() - t0
+        return wall, None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds of `free`")
+    ap.add_argument("--repeat", type=int, default=5, help="alternated repetitions of each variant")
+    args = ap.parse_args(argv)
+    print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
+          f"Python {platform.python_version()}; load average before: "
+          + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
+    n_steps = scenario(args.seconds).n_steps
+    print(f"scenario free, first {args.seconds:g} s = {n_steps} base steps of 1 ms; best and median of "
+          f"{args.repeat} alternated runs, stepping only")
+    variants = {"batch (Simulation.run, = cosim run)": lambda: batch(args.seconds),
+                "stepwise (step() per base step)": lambda: stepwise(args.seconds),
+                "stepwise + 2 get() per step": lambda: probed(args.seconds),
+                "batch, cobot following F_cmd": lambda: batch(args.seconds, follow=True),
+                "in the loop: get + set every 10 ms": lambda: in_the_loop(args.seconds)}
+    walls: dict[str, list[float]] = {k: [] for k in variants}
+    identical = True
+    for _ in range(args.repeat):
+        reference = None
+        for name, run in variants.items():
+            wall, result = run()
+            walls[name].append(wall)
+            if name.startswith("batch (") and result is not None:
+                reference = result
+            elif name.startswith("stepwise (") and reference is not None and result is not None:
+                identical &= result.dtype == reference.dtype and result.tobytes() == reference.tobytes()
+    best = {k: min(v) for k, v in walls.items()}
+    for name, w in walls.items():
+        print(f"  {name:40s} best {best[name] / n_steps * 1e6:7.1f} us/step, median "
+              f"{statistics.median(w) / n_steps * 1e6:7.1f} us/step")
+    b = best["batch (Simulation.run, = cosim run)"]
+    ratio = best["stepwise (step() per base step)"] / b
+    print(f"stepwise / batch per step: {ratio:.3f} (goal <= 1.1: {'met' if ratio <= 1.1 else 'NOT met'})")
+    print(f"stepwise + 2 get() / batch: {best['stepwise + 2 get() per step'] / b:.3f}")
+    print(f"in the loop / its batch (cobot following F_cmd): "
+          f"{best['in the loop: get + set every 10 ms'] / best['batch, cobot following F_cmd']:.3f}")
+    print(f"stepwise results bit-identical to batch in every repeat: {identical}")
+    print("load average after: " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
+    return 0 if identical else 1
+
+
+if __name__ == "__main__":
+    exit_process(main())
