@@ -23,7 +23,7 @@ it does so on leaving the block, on error too.
 """
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -43,6 +43,7 @@ if TYPE_CHECKING:
     import pandas
 
 Value = bool | int | float | str
+Progress = Callable[[int | None], None]     # called with 1000 every 1000 steps, None at the end
 SET = ("a value from Simulation.set", "Simulation.set")     # what sets a value, for check_settable's messages
 
 
@@ -85,7 +86,7 @@ class Simulation:
         self._closed = False
         self._live = False                    # initialised and not closed: the FMUs may be called
         self._fatal: str | None = None        # a component that returned fmi2Fatal (not freed)
-        self._probes: dict[str, Any] = {}     # name -> a function reading its visible value
+        self._probes: dict[str, Callable[[], Value]] = {}     # name -> reads its visible value
         self._targets: dict[str, tuple[Component, str, str]] = {}   # name -> (component, variable, type)
 
     # -- life cycle ------------------------------------------------------------------
@@ -110,7 +111,7 @@ class Simulation:
         self._master.start(progress=self._progress, stop=self._stop)
         self._started = self._live = True
 
-    _progress = None
+    _progress: Progress | None = None
 
     def close(self) -> None:
         """Terminate and free the FMUs (once; the results stay readable)."""
@@ -198,7 +199,7 @@ class Simulation:
             n += 1
         return self.step(max(0, n - self.tick))
 
-    def run(self, progress=None, stop: StopFlag | None = None) -> bool:
+    def run(self, progress: Progress | None = None, stop: StopFlag | None = None) -> bool:
         """Advance to the stop time; returns and raises as ``step``.
 
         Parameters
@@ -245,7 +246,7 @@ class Simulation:
             probe = self._probes[name] = self._probe(name)
         return probe()
 
-    def _probe(self, name: str):
+    def _probe(self, name: str) -> Callable[[], Value]:
         comp, var = self._port(name, "Simulation.get")
         c = self._master.components[comp]
         v = c.variables[var]
@@ -343,9 +344,10 @@ class Simulation:
 
     def summary(self) -> dict:
         """What summary.json holds for the run so far (complete or not, metrics, FMU hashes)."""
-        return self._summary(self.results())
+        self._require_run("summary")
+        return self._summary(self._master.recorder.result())
 
-    def _summary(self, result) -> dict:
+    def _summary(self, result: np.ndarray | SpooledResult | None) -> dict:
         from .runner import make_summary, spool_warnings
         self._require_run("summary")
         summary = make_summary(self.scenario, self._master, self._master.outcome, result, self._stop)

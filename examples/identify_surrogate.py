@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from cosim import ScenarioBuilder, Simulation
+from cosim.cli import exit_process
 from models.sysid import DelayDMDc, IOData, validation_figures
 
 out = Path(sys.argv[1] if len(sys.argv) > 1 else "results/example_sysid")
@@ -41,3 +42,4 @@ with Simulation(mpc) as sim:
 print(f"validation fit {fit['fit_horizon']:.2f} % ({fit['horizon_s']:g} s ahead), "
       f"{fit['fit_freerun']:.2f} % (free run); model in {model_file}")
 print(f"M1 std = {summary['metrics']['M1_std_Nm']:.6f} N·m from 12 s under the MPC on this surrogate")
+exit_process(0)   # no interpreter finalisation after Python FMUs (README, known issue)

@@ -10,6 +10,7 @@ import sys
 import numpy as np
 
 from cosim import ScenarioBuilder, Simulation
+from cosim.cli import exit_process
 
 out = sys.argv[1] if len(sys.argv) > 1 else "results/example_sil"
 T_S = 0.01                    # s, the controller's period: 10 base steps of 1 ms
@@ -32,5 +33,6 @@ with Simulation(stand) as sim:
         sim.step(round(T_S / sim.scenario.step))
     summary = sim.save(out, force=True)
 m = summary["metrics"]
-print(f"M1 std = {m['M1_std_Nm']:.6f} N·m from 12 s (the task unsupported: about 6.5 N·m); "
+print(f"M1 std = {m['M1_std_Nm']:.6f} N·m from 12 s; "
       f"largest support force {m['F_sup_max_N']:.1f} N; results in {out}")
+exit_process(0)   # no interpreter finalisation after Python FMUs (README, known issue)

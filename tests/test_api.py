@@ -249,3 +249,41 @@ def test_run_scenario_is_a_simulation(project_fmus, tmp_path, monkeypatch):
     assert main(["run", str(short_free(tmp_path, 0.05)), "--out", str(tmp_path / "o"), "--quiet",
                  "--no-plots"]) == 0
     assert calls == ["short_free"]
+
+
+def test_test_fmus_in_code_set_at_the_next_step_and_an_fmu_error(test_fmus, tmp_path):
+    """A system of the plain test FMUs built in code: a set input is what the next step sees;
+    an FMU failing mid-run raises FMUError from step(), and what was computed is kept and saved
+    as `cosim run` would (complete: false)."""
+    b = (ScenarioBuilder("clock", stop=1.0, step=0.01)
+         .add_component("Clock", test_fmus / "StepClock.fmu")
+         .add_component("Fail", test_fmus / "Failing.fmu", step=0.02)
+         .connect("Fail.u", "Clock.t_step"))
+    with Simulation(b) as sim:
+        sim.initialize()
+        sim.step(3)
+        sim.set("Clock.u", 3.0)
+        assert sim.get("Clock.u_seen") == 0.0 and sim.get("Clock.u") == 3.0
+        sim.step()
+        assert sim.get("Clock.u_seen") == 3.0 and sim.get("Clock.t_step") == pytest.approx(0.03)
+        with pytest.raises(cosim.FMUError, match="component Fail at t = 0.5 s: fmi2DoStep"):
+            while sim.step():
+                pass
+        assert sim.done and not sim.outcome.complete and sim.time == pytest.approx(0.5)
+        assert len(sim.results()) == 51
+        summary = sim.save(tmp_path / "out")
+    assert not summary["complete"] and summary["error"]["component"] == "Fail"
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["time_reached"] == pytest.approx(0.5)
+
+
+def test_get_of_an_output_not_recorded(project_fmus, tmp_path):
+    """Read from the FMU at its communication points; refused between them (its value there would
+    be from its future)."""
+    with Simulation(ScenarioBuilder("rec", base=short_free(tmp_path, 0.1), record=["Arm.phi1"])) as sim:
+        sim.initialize()
+        sim.step(2)                              # the Cobot (2 ms) is at a communication point
+        assert isinstance(sim.get("Cobot.F_sup"), float)
+        sim.step()
+        with pytest.raises(ScenarioError, match="Cobot steps every 2 base steps"):
+            sim.get("Cobot.F_sup")
+        assert sim.results().dtype.names == ("time", "Arm.phi1")
