@@ -14,11 +14,17 @@ on its own fresh, initialised Simulation, the stepping only, alternated --repeat
    scenario with F_cmd held (the FMUs' work differs a little: the set triggers nothing
    in the batch run).
 
-Prints the wall time per base step (best and median of the repeats), the ratio of
-each stepwise variant to the batch loop (best to best; goal for 2: <= 1.1), and whether
-2 gave the batch run's numbers bit for bit.
+Last, the fixed cost of one `step()` call without any FMU work (`step(0)`), as a share
+of the batch loop's time per step: the bound of the API's overhead that load does not blur.
 
-    python -m bench.bench_api [--seconds 10] [--repeat 5]
+Each variant is timed by the process's CPU time (time.process_time: the FMUs run in this
+process, so it is all the work of the run, and it does not count the time the other jobs
+on a shared machine take the core) and by the wall clock. Prints the time per base step
+(best and median of the repeats), the ratios of each stepwise variant to the batch loop
+(CPU time, median to median and best to best; goal for 2: <= 1.1), and whether 2 gave
+the batch run's numbers bit for bit.
+
+    python -m bench.bench_api [--seconds 5] [--repeat 9]
 """
 from __future__ import annotations
 
@@ -27,6 +33,7 @@ import os
 import platform
 import statistics
 import time
+from time import process_time
 
 from cosim.cli import exit_process
 from cosim.config import load_scenario
@@ -45,33 +52,33 @@ def scenario(seconds: float, follow: bool = False):
 def batch(seconds: float, follow: bool = False):
     with Simulation(scenario(seconds, follow)) as sim:
         sim.initialize()
-        t0 = time.perf_counter()
+        c0, t0 = process_time(), time.perf_counter()
         sim.run()
-        wall = time.perf_counter() - t0
-        return wall, sim.results()
+        cpu, wall = process_time() - c0, time.perf_counter() - t0
+        return (cpu, wall), sim.results()
 
 
 def stepwise(seconds: float):
     with Simulation(scenario(seconds)) as sim:
         sim.initialize()
         step = sim.step
-        t0 = time.perf_counter()
+        c0, t0 = process_time(), time.perf_counter()
         while step():
             pass
-        wall = time.perf_counter() - t0
-        return wall, sim.results()
+        cpu, wall = process_time() - c0, time.perf_counter() - t0
+        return (cpu, wall), sim.results()
 
 
 def probed(seconds: float):
     with Simulation(scenario(seconds)) as sim:
         sim.initialize()
         step, get = sim.step, sim.get
-        t0 = time.perf_counter()
+        c0, t0 = process_time(), time.perf_counter()
         while step():
             get("Task.M1")
             get("Arm.phi1")
-        wall = time.perf_counter() - t0
-        return wall, None
+        cpu, wall = process_time() - c0, time.perf_counter() - t0
+        return (cpu, wall), None
 
 
 def in_the_loop(seconds: float):
@@ -80,7 +87,7 @@ def in_the_loop(seconds: float):
         sim.initialize()
         step, get, set_ = sim.step, sim.get, sim.set
         previous = get("Task.M1")
-        t0 = time.perf_counter()
+        c0, t0 = process_time(), time.perf_counter()
         while True:
             m1 = get("Task.M1")
             force = min(150.0, max(0.0, -5.0 * (m1 + 4.0) - 0.05 * (m1 - previous) / 0.01))
@@ -88,14 +95,26 @@ def in_the_loop(seconds: float):
             set_("Cobot.F_cmd", force)
             if not step(10):
                 break
-        wall = time.perf_counter() - t0
-        return wall, None
+        cpu, wall = process_time() - c0, time.perf_counter() - t0
+        return (cpu, wall), None
+
+
+def call_overhead(calls: int = 200_000) -> float:
+    """CPU seconds of one `step(0)`: the API's fixed cost per call (the wrapper, the master's
+    advance with its set-up, its clock reads), without any FMU work."""
+    with Simulation(scenario(0.01)) as sim:
+        sim.initialize()
+        step = sim.step
+        c0 = process_time()
+        for _ in range(calls):
+            step(0)
+        return (process_time() - c0) / calls
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds of `free`")
-    ap.add_argument("--repeat", type=int, default=5, help="alternated repetitions of each variant")
+    ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds of `free`")
+    ap.add_argument("--repeat", type=int, default=9, help="alternated repetitions of each variant")
     args = ap.parse_args(argv)
     print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
           f"Python {platform.python_version()}; load average before: "
@@ -108,28 +127,39 @@ def main(argv=None) -> int:
                 "stepwise + 2 get() per step": lambda: probed(args.seconds),
                 "batch, cobot following F_cmd": lambda: batch(args.seconds, follow=True),
                 "in the loop: get + set every 10 ms": lambda: in_the_loop(args.seconds)}
+    cpus: dict[str, list[float]] = {k: [] for k in variants}
     walls: dict[str, list[float]] = {k: [] for k in variants}
     identical = True
     for _ in range(args.repeat):
         reference = None
         for name, run in variants.items():
-            wall, result = run()
+            (cpu, wall), result = run()
+            cpus[name].append(cpu)
             walls[name].append(wall)
             if name.startswith("batch (") and result is not None:
                 reference = result
             elif name.startswith("stepwise (") and reference is not None and result is not None:
                 identical &= result.dtype == reference.dtype and result.tobytes() == reference.tobytes()
-    best = {k: min(v) for k, v in walls.items()}
-    for name, w in walls.items():
-        print(f"  {name:40s} best {best[name] / n_steps * 1e6:7.1f} us/step, median "
-              f"{statistics.median(w) / n_steps * 1e6:7.1f} us/step")
-    b = best["batch (Simulation.run, = cosim run)"]
-    ratio = best["stepwise (step() per base step)"] / b
-    print(f"stepwise / batch per step: {ratio:.3f} (goal <= 1.1: {'met' if ratio <= 1.1 else 'NOT met'})")
-    print(f"stepwise + 2 get() / batch: {best['stepwise + 2 get() per step'] / b:.3f}")
-    print(f"in the loop / its batch (cobot following F_cmd): "
-          f"{best['in the loop: get + set every 10 ms'] / best['batch, cobot following F_cmd']:.3f}")
+    us = lambda x: x / n_steps * 1e6
+    for name in variants:
+        c, w = cpus[name], walls[name]
+        print(f"  {name:38s} CPU best {us(min(c)):6.1f}, median {us(statistics.median(c)):6.1f} us/step; "
+              f"wall best {us(min(w)):6.1f}, median {us(statistics.median(w)):6.1f} us/step")
+    med = {k: statistics.median(v) for k, v in cpus.items()}
+    best = {k: min(v) for k, v in cpus.items()}
+
+    def ratio(a: str, b: str) -> str:
+        return f"{med[a] / med[b]:.3f} (median), {best[a] / best[b]:.3f} (best)"
+    b, s1 = "batch (Simulation.run, = cosim run)", "stepwise (step() per base step)"
+    goal = med[s1] / med[b] <= 1.1 and best[s1] / best[b] <= 1.1
+    print(f"stepwise / batch per step, CPU time: {ratio(s1, b)} (goal <= 1.1: {'met' if goal else 'NOT met'})")
+    print(f"stepwise + 2 get() / batch, CPU time: {ratio('stepwise + 2 get() per step', b)}")
+    print(f"in the loop / its batch (cobot following F_cmd), CPU time: "
+          f"{ratio('in the loop: get + set every 10 ms', 'batch, cobot following F_cmd')}")
     print(f"stepwise results bit-identical to batch in every repeat: {identical}")
+    overhead = min(call_overhead() for _ in range(3))
+    print(f"fixed cost of one step() call without FMU work (step(0), best of 3 x 200000): {overhead * 1e6:.2f} us "
+          f"= {overhead / (best[b] / n_steps):.3f} of the batch loop's best CPU time per step")
     print("load average after: " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
     return 0 if identical else 1
 

@@ -82,6 +82,7 @@ class Simulation:
         self.scenario: Scenario = scenario
         self._master = Master(scenario, spool)
         self._stop: StopFlag | None = None
+        self._progress: Progress | None = None
         self._started = False
         self._closed = False
         self._live = False                    # initialised and not closed: the FMUs may be called
@@ -110,8 +111,6 @@ class Simulation:
             raise initialisation_error(self.scenario, e) from None
         self._master.start(progress=self._progress, stop=self._stop)
         self._started = self._live = True
-
-    _progress: Progress | None = None
 
     def close(self) -> None:
         """Terminate and free the FMUs (once; the results stay readable)."""

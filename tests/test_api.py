@@ -85,6 +85,20 @@ def test_chunks_do_not_change_the_numbers(project_fmus, tmp_path):
             assert same(sim.results(), batch), coupling
 
 
+def test_stepwise_multirate_fig7(project_fmus):
+    """fig7_lqr: the LQR steps every 10 base steps; stepped one base step at a time, in odd
+    chunks, the batch run's numbers."""
+    b = ScenarioBuilder("fig7_short", base="fig7_lqr", stop=1.0)
+    _, batch = cosim.run_scenario(b.build(), None)
+    with Simulation(b) as sim:
+        sim.initialize()
+        while sim.time < 0.5:
+            assert sim.step()
+        while sim.step(3):
+            pass
+        assert same(sim.results(), batch)
+
+
 def test_get_reads_the_row_set_acts_as_an_event(project_fmus, tmp_path):
     """get() between steps is the row at that time; set() at t_n gives the very numbers of a
     scenario event at t_n, and nothing before t_n changes."""
