@@ -43,7 +43,7 @@ MODEL_IDENTIFY = ["--input", "Cobot.F_demand", "--output", "Task.M1_meas", "--me
 # also all that the tests and benches read of MODEL_DATA
 RECORDED = ["Task.M1_meas", "Cobot.F_demand"]
 # the master's modules that decide what a run computes (the identification run's key)
-MASTER_MODULES = ("config", "connections", "components", "execution", "manipulators", "observers", "ssp")
+MASTER_MODULES = ("config", "connections", "components", "execution", "manipulators", "observers", "ssp", "simulation")
 
 # the port tables of docs/interfaces.md, generated from the built model descriptions
 INTERFACE_DOC = ROOT / "docs" / "interfaces.md"
