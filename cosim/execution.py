@@ -245,6 +245,7 @@ class Master:
         self.outcome = RunOutcome(False, sc.start, 0.0, self._setup_time, warnings=list(self.warnings))
         self.pacer = Pacer(sc.step, sc.n_steps, sc.rtf) if sc.realtime else None
         self.tick = 0            # the tick the master rests at: t = start + tick * step
+        self.stepping = False    # inside advance()
         self.ended = False
         self._stopper: Component | None = None     # the component that asked to end the simulation
         self.recorder.sample()   # row 0: the values after initialisation
@@ -269,6 +270,7 @@ class Master:
         outcome = self.outcome
         n = n0
         due: tuple = ()
+        self.stepping = True     # a stop signal now waits for the tick boundary (cosim.simulation)
         try:
             for n in range(n0, n_end):
                 t = start + n * h
@@ -330,6 +332,8 @@ class Master:
         except KeyboardInterrupt:
             self.ended = True
             outcome.interrupted = True
+        finally:
+            self.stepping = False
         self.tick = n
         if self.ended and outcome.terminated is not None and n % every == 0 and recorder.rows == n // every:
             for c in self._ending_at(n, self._stopper):   # the row at the end time

@@ -15,6 +15,12 @@ not a member of a shared quantity (cosim.shared), with a value of its type;
 anything else is refused with a ScenarioError naming `Simulation.set` and the
 port. Start values of any parameter belong in the scenario.
 
+Ctrl-C (SIGINT) never interrupts an FMU call (cosim.signals): while the
+simulation steps, it ends the run at the next tick boundary, which `step` then
+reports as KeyboardInterrupt with what was computed kept; between steps it
+raises KeyboardInterrupt at once, as Python does. (Installed from initialize()
+to close() in the main thread, unless the script has its own SIGINT handler.)
+
 Life cycle: loaded (the FMUs read and checked against their slots), then
 initialised (instantiated, parameters set, initial values settled, row 0),
 then stepping, then ended (complete, an FMU error, an interrupt, or an FMU
@@ -23,6 +29,8 @@ it does so on leaving the block, on error too.
 """
 from __future__ import annotations
 
+import signal
+import threading
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -83,6 +91,7 @@ class Simulation:
         self._master = Master(scenario, spool)
         self._stop: StopFlag | None = None
         self._progress: Progress | None = None
+        self._sigint_installed = False
         self._started = False
         self._closed = False
         self._live = False                    # initialised and not closed: the FMUs may be called
@@ -111,6 +120,22 @@ class Simulation:
             raise initialisation_error(self.scenario, e) from None
         self._master.start(progress=self._progress, stop=self._stop)
         self._started = self._live = True
+        self._guard_sigint()
+
+    def _guard_sigint(self) -> None:
+        """Route SIGINT to _on_sigint while the simulation is open (main thread, Python's own
+        handler in place only)."""
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            signal.signal(signal.SIGINT, self._on_sigint)
+            self._sigint_installed = True
+
+    def _on_sigint(self, signum: int, frame: object) -> None:
+        master = self._master
+        if master.stepping and not master._stop.signum:
+            master._stop.signum = signum      # the loop ends the run at the next tick boundary
+        else:
+            raise KeyboardInterrupt
 
     def close(self) -> None:
         """Terminate and free the FMUs (once; the results stay readable)."""
@@ -118,6 +143,9 @@ class Simulation:
             self._closed, self._live = True, False
             self._probes.clear()              # their FMU calls would reach freed instances
             self._targets.clear()
+            if self._sigint_installed and signal.getsignal(signal.SIGINT) == self._on_sigint:
+                signal.signal(signal.SIGINT, signal.default_int_handler)
+            self._sigint_installed = False
             err = self._master.outcome.error if self._started else None
             fatal = err.component if err is not None and err.status == "fatal" else self._fatal
             self._master.close(fatal_component=fatal)
@@ -349,7 +377,8 @@ class Simulation:
     def _summary(self, result: np.ndarray | SpooledResult | None) -> dict:
         from .runner import make_summary, spool_warnings
         self._require_run("summary")
-        summary = make_summary(self.scenario, self._master, self._master.outcome, result, self._stop)
+        stop = self._stop if self._stop is not None else self._master._stop    # names the signal
+        summary = make_summary(self.scenario, self._master, self._master.outcome, result, stop)
         summary["warnings"] += spool_warnings(self._master.recorder)
         return summary
 

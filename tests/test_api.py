@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 import tomllib
 from pathlib import Path
 
@@ -301,3 +302,34 @@ def test_get_of_an_output_not_recorded(project_fmus, tmp_path):
         with pytest.raises(ScenarioError, match="Cobot steps every 2 base steps"):
             sim.get("Cobot.F_sup")
         assert sim.results().dtype.names == ("time", "Arm.phi1")
+
+
+def test_ctrl_c_ends_the_run_at_a_tick_boundary(project_fmus, tmp_path):
+    """SIGINT while stepping never reaches an FMU (a pythonfmu FMU would turn the KeyboardInterrupt
+    into fmi2Fatal): step() raises KeyboardInterrupt after the tick, and what was computed is kept."""
+    import signal
+    script = tmp_path / "interrupted.py"
+    script.write_text(f'''import sys
+import cosim
+from cosim.cli import exit_process
+with cosim.Simulation({str(short_free(tmp_path, 30.0))!r}) as sim:
+    sim.step()
+    try:
+        print("stepping", flush=True)
+        sim.run()                 # the signal comes while this runs
+    except KeyboardInterrupt:
+        summary = sim.save({str(tmp_path / "out")!r})
+        print("interrupted", len(sim.results()), sim.tick, summary["error"]["signal"], flush=True)
+exit_process(0)
+''')
+    p = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         cwd=ROOT)
+    assert p.stdout is not None and p.stdout.readline().strip() == "stepping"
+    time.sleep(0.5)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 0, err
+    word, rows, tick, signame = out.split()
+    assert word == "interrupted" and int(rows) == int(tick) + 1 and 1 < int(tick) < 30000 and signame == "SIGINT"
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert not summary["complete"] and summary["interrupted"] and summary["rows"] == int(rows)
