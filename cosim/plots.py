@@ -1,4 +1,5 @@
-"""PNG plots of a run: angles, hand path, shoulder torque, support force.
+"""PNG plots of a run: angles, hand path, shoulder torque, support force; with a Lidar
+component, its frame and angles (cosim/lidar_plots.py).
 
 Each plot is drawn only if its columns were recorded; the names follow the
 test-stand system's slots (Arm, Task, Muscles, Cobot). A run of more than
@@ -47,7 +48,9 @@ def _time_plot(result, out: Path, name: str, title: str, ylabel: str, lines) -> 
 
 MAX_POINTS = 200_000
 PLOTTED = ("Arm.phi1", "Arm.phi2", "Task.phi1_ref", "Task.phi2_ref", "Arm.x_hand", "Arm.z_hand", "Task.x_hand_ref",
-           "Task.z_hand_ref", "Task.M1", "Muscles.M2", "Cobot.F_sup", "Cobot.F_demand")
+           "Task.z_hand_ref", "Task.M1", "Muscles.M2", "Cobot.F_sup", "Cobot.F_demand", "Task.phase",
+           "Lidar.phi1_est", "Lidar.phi2_est", "Lidar.phi1_pred", "Lidar.phi2_pred", "Lidar.phase",
+           "Lidar.phase_status")
 
 
 def thinned(result, max_points: int = MAX_POINTS) -> tuple[np.ndarray, int]:
@@ -63,7 +66,9 @@ def thinned(result, max_points: int = MAX_POINTS) -> tuple[np.ndarray, int]:
     return out, k
 
 
-def plot_run(result, out: Path, title: str) -> list[Path]:
+def plot_run(result, out: Path, title: str, lidar: dict | None = None) -> list[Path]:
+    """The run's PNGs; `lidar`: the parameters the scenario gives its Lidar component, if it has
+    one (cosim/lidar_plots.py draws the rig's frame and angles)."""
     result, k = thinned(result)
     if k > 1:
         title = f"{title} (every {k}th sample)"
@@ -87,4 +92,7 @@ def plot_run(result, out: Path, title: str) -> list[Path]:
                               [("Task.M1", "M1 shoulder (servo)", main), ("Muscles.M2", "M2 elbow (muscles)", thin)]))
     written.append(_time_plot(result, out, "support_force.png", f"{title}: support force", "force (N)",
                               [("Cobot.F_sup", "F_sup (applied)", main), ("Cobot.F_demand", "demand", ref)]))
+    if lidar is not None or _has(result, "Lidar.phi1_est"):
+        from .lidar_plots import plot_lidar
+        written += plot_lidar(result, out, title, lidar)
     return [w for w in written if w is not None]

@@ -72,8 +72,11 @@ def run_scenario(scenario_path, out: Path | None, force: bool = False, progress=
     if out is not None:
         with deferred():
             try:
+                lidar = ({var: value for (comp, var), (value, _) in scenario.parameters.items() if comp == "Lidar"}
+                         if "Lidar" in scenario.components else None)
                 results_dir.write(Path(out), lambda folder: _fill(folder, summary, result,
-                                                                  scenario.name if plots else None), scenario.name)
+                                                                  scenario.name if plots else None, lidar),
+                                  scenario.name)
             except results_dir.FallbackWritten as e:
                 if e.kept is None and recorder is not None and recorder.spool_folders:
                     e.raw = recorder.keep_spool()     # nowhere to write results: the raw table stays
@@ -168,11 +171,11 @@ def _first_row_at(result, t: float) -> int:
     return int(np.searchsorted(result["time"], t - 1e-12, side="left"))
 
 
-def _fill(folder: Path, summary: dict, result, plot_title: str | None) -> None:
+def _fill(folder: Path, summary: dict, result, plot_title: str | None, lidar: dict | None = None) -> None:
     if result is not None:
         write_csv(folder / "results.csv", result)
         if plot_title is not None and len(result) > 1:
-            summary["plots"] = [p.name for p in plot_run(result, folder, plot_title)]
+            summary["plots"] = [p.name for p in plot_run(result, folder, plot_title, lidar)]
     with open(folder / "summary.json", "w") as f:
         json.dump(strict_json(summary), f, indent=2, allow_nan=False)
         f.write("\n")

@@ -32,6 +32,9 @@ PORTS = (
     input_port("M1_ref", -3.0, "N.m", "shoulder torque reference (constant)"),
     input_port("phase", 0.0, "1", "task phase, the fraction of the task cycle in [0, 1) (Task.phase): indexes the "
                                   "periodic memory with phase_source = 1"),
+    input_port("phase_valid", 1, "", "1: the phase input is valid; 0: it is not (e.g. Lidar.phase_valid: the LiDAR's "
+                                     "phase estimate not locked). With phase_source = 1, at a sample instant with 0 "
+                                     "the command ramps to zero (status 5) and the memory's phase does not advance"),
     output("F_cmd", "N", "support force command for the cobot, in [0, F_cap]"),
     output("status", "", "0 ok, 1 warming up (window not yet full: the warm-up feedback commands), "
                          "2 no usable command (every QP solve attempt failed, or the command was not finite): the "
@@ -40,7 +43,8 @@ PORTS = (
                          "precedence over 0-2): the rejected M1_meas values are left out of the MPC's memory (the "
                          "last good sample is held if none is left) and the MPC goes on; the command ramps to zero "
                          "while M1_ref is rejected and after more than one sample period in a row without a good "
-                         "M1_meas", start=1),
+                         "M1_meas; 5 the phase input flagged not valid (phase_valid = 0, phase_source = 1): the "
+                         "command ramps to zero", start=1),
     output("solve_time", "s", "wall time of the last MPC step's QP solves (all attempts)"),
     output("settled", "", "1 while the MPC learns at the settled weights (slowly), 0 while fast", start=0),
 )
@@ -76,6 +80,6 @@ class Controller(PortSlave):
 
     def step(self, t, dt):
         v, i = self.values, self.idx
-        v[i.F_cmd] = self.control.step(t, v[i.M1_meas], v[i.M1_ref], v[i.phase])
+        v[i.F_cmd] = self.control.step(t, v[i.M1_meas], v[i.M1_ref], v[i.phase], v[i.phase_valid] != 0)
         v[i.status], v[i.solve_time] = int(self.control.status), self.control.mpc.solve_time
         v[i.settled] = int(self.control.settled)

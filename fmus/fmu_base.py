@@ -65,6 +65,7 @@ UNITS: dict[str, dict[str, int]] = {
     "kg": {"kg": 1},
     "rad": {"rad": 1},
     "rad/s": {"rad": 1, "s": -1},
+    "rad2/s5": {"rad": 2, "s": -5},
     "N": {"kg": 1, "m": 1, "s": -2},
     "N/s": {"kg": 1, "m": 1, "s": -3},
     "N/(N.m.s)": {"m": -1, "s": -1},

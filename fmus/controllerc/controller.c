@@ -38,7 +38,7 @@ static double wall_seconds(void) { return 0.0; }
 
 /* as models/mpc/settings.py MpcStatus */
 enum { STATUS_OK = 0, STATUS_WARMING_UP = 1, STATUS_SOLVER_FAILED = 2, STATUS_INPUT_NOT_FINITE = 3,
-       STATUS_INPUT_IMPLAUSIBLE = 4 };
+       STATUS_INPUT_IMPLAUSIBLE = 4, STATUS_PHASE_INVALID = 5 };
 
 /* -- SampleClock: the sample instants t0 + k MODEL_DT, counted (a running sum drifts) -- */
 #define SAMPLE_TOL 1e-6   /* fraction of a sample period a master's time may fall short of an instant */
@@ -364,9 +364,9 @@ struct Controller {
     double command;
 };
 
-static void sampled_step(Controller *c, double t, double y, double r, double task_phase) {
+static void sampled_step(Controller *c, double t, double y, double r, double task_phase, int phase_valid) {
     double mean, u, d;
-    int reference, ready, phase = 0;
+    int reference, ready, lost, phase = 0;
     if (!isfinite(y)) c->rejected = STATUS_INPUT_NOT_FINITE;     /* rejected values never enter the mean */
     else if (y >= c->lo && y <= c->hi) { c->sum += y; c->count++; }
     else if (!c->rejected) c->rejected = STATUS_INPUT_IMPLAUSIBLE;
@@ -380,7 +380,8 @@ static void sampled_step(Controller *c, double t, double y, double r, double tas
     c->sum = 0.0; c->count = 0; c->rejected = 0;
     c->last_good = mean;
     history_push(&c->history.y, mean, c->history.kernel, c->history.m);
-    if (c->history.by_phase) phase_push(&c->history, task_phase);
+    lost = c->history.by_phase && !phase_valid;      /* the phase flagged not valid: no phase */
+    if (c->history.by_phase) phase_push(&c->history, lost ? NAN : task_phase);
 #if PHASED
     {   /* the phase of this sample counted as in the training data (SampledMPC._segment_phase) */
         long long k = c->history.by_phase
@@ -389,10 +390,12 @@ static void sampled_step(Controller *c, double t, double y, double r, double tas
         phase = (int)(k < 0 ? k + PERIOD : k);
     }
 #endif
-    ready = !(reference || c->held > HOLD_SAMPLES)
+    ready = !(reference || c->held > HOLD_SAMPLES || lost)
             && (c->history.by_phase ? phase_state(&c->history, c->mpc.x) : window_full(&c->history));
     if (reference || c->held > HOLD_SAMPLES) {        /* no reference, or no measurement for too long */
         u = surrogate_ramp_down(&c->mpc, c->flag);
+    } else if (lost) {                                /* the memory cannot be indexed: no support */
+        u = surrogate_ramp_down(&c->mpc, STATUS_PHASE_INVALID);
     } else if (!ready) {
         u = surrogate_warm_up(&c->mpc, mean, r);
     } else {
@@ -527,7 +530,7 @@ const char *controller_configure(Controller *c, const Variables *v, char *msg, s
 }
 
 void controller_step(Controller *c, double t, Variables *v) {
-    sampled_step(c, t, v->real[VR_M1_meas], v->real[VR_M1_ref], v->real[VR_phase]);
+    sampled_step(c, t, v->real[VR_M1_meas], v->real[VR_M1_ref], v->real[VR_phase], v->integer[VR_phase_valid] != 0);
     v->real[VR_F_cmd] = c->command;
     v->real[VR_solve_time] = c->mpc.solve_time;
     v->integer[VR_status] = c->flag ? c->flag : c->mpc.status;   /* a rejection takes precedence */

@@ -1,11 +1,18 @@
 """The rig running in time: sensors fire at their trigger instants, each frame is
-merged and the arm extracted when its last sensor has fired, the estimate is held
-until the next frame. The source is the virtual rig or a recording (replay);
-the extraction is the same for both.
+merged and the arm extracted when its last sensor has fired, and the estimate is
+published `processing_time` later (the extraction's real-time budget: a real rig
+cannot hand out a frame's pose the instant its last sensor fired), then held until
+the next one. The source is the virtual rig or a recording (replay); the
+extraction is the same for both.
+
+Time: `step(t, ..., dt)` fires the sensors due at t (with the pose of t) and
+publishes what is ready by the end of the step, t + dt, the time its outputs are
+read at; `Output.latency` is then the age of the data at publication.
 """
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,19 +91,29 @@ class ReplayedRig:
         return done
 
 
+PROCESSING_TIME = 0.010   # s, the default publication delay: the extraction's p95 on one core (bench_lidar)
+
+
 class LidarPipeline:
-    def __init__(self, source: SimulatedRig | ReplayedRig, extractor_kw: dict | None = None):
+    def __init__(self, source: SimulatedRig | ReplayedRig, extractor_kw: dict | None = None,
+                 processing_time: float = 0.0):
+        if not (math.isfinite(processing_time) and processing_time >= 0.0):
+            raise ValueError(f"processing_time = {processing_time}: expected a finite time >= 0 s")
         self.source = source
         sensors = source.sensors
         bg = world_points(source.background(), sensors)
         calib = {i: s.T_world_sensor for i, s in enumerate(sensors)}
         self.extractor = ArmExtractor(calib, bg, **(extractor_kw or {}))
+        self.processing_time = processing_time
         self.output: Output | None = None
+        self._pending: deque[tuple[float, Estimate]] = deque()   # (ready at, estimate), oldest first
 
-    def step(self, t: float, phi1: float = math.nan, phi2: float = math.nan) -> Output | None:
-        """Advance to time t; a new output when a frame completed (None otherwise)."""
+    def step(self, t: float, phi1: float = math.nan, phi2: float = math.nan, dt: float = 0.0) -> Output | None:
+        """Fire the sensors due at t; the newest output published by t + dt (None: none new)."""
         shots = self.source.advance(t, phi1, phi2)
-        if shots is None:
-            return None
-        self.output = Output(self.extractor.process(shots), t)   # refers to the frame's mean shot time
-        return self.output
+        if shots is not None:   # the estimate refers to the frame's mean shot time
+            self._pending.append((t + self.processing_time, self.extractor.process(shots)))
+        new = None
+        while self._pending and self._pending[0][0] <= t + dt + 1e-9:
+            new = self.output = Output(self._pending.popleft()[1], t + dt)
+        return new

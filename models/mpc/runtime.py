@@ -155,9 +155,12 @@ class SampledMPC:
     def settled(self) -> bool:
         return self.schedule.settled
 
-    def step(self, t: float, y: float, r: float, phase: float = math.nan) -> float:
+    def step(self, t: float, y: float, r: float, phase: float = math.nan, phase_valid: bool = True) -> float:
         """Feed the measurement at time t (and the task phase, a fraction of the cycle, with
-        phase_source "input"); returns the command to apply from t on."""
+        phase_source "input"); returns the command to apply from t on. With phase_source
+        "input", a phase flagged not valid at a sample instant is no phase: the sample enters
+        the memory without advancing its phase and the command ramps to zero (PHASE_INVALID)
+        until the phase is valid again; the MPC then goes on with what it had learnt."""
         lo, hi = self._plausible
         if not math.isfinite(y):
             self._rejected = MpcStatus.INPUT_NOT_FINITE
@@ -178,10 +181,13 @@ class SampledMPC:
                 else self._rejected or reference)
         self._sum, self._count, self._rejected = 0.0, 0, MpcStatus.OK
         self._last_good, self._flag = mean, flag
-        self.history.push_output(mean, phase)
-        x = None if reference or self._held > HOLD_SAMPLES else self.history.state()
+        phase_lost = self.by_phase and not phase_valid
+        self.history.push_output(mean, math.nan if phase_lost else phase)
+        x = None if reference or self._held > HOLD_SAMPLES or phase_lost else self.history.state()
         if reference or self._held > HOLD_SAMPLES:   # no reference, or no measurement for too long
             u = self.mpc.ramp_down(flag)
+        elif phase_lost:                             # the memory cannot be indexed: no support
+            u = self.mpc.ramp_down(MpcStatus.PHASE_INVALID)
         elif x is None:
             u = self.mpc.warm_up(mean, r)
         else:

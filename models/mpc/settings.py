@@ -28,6 +28,9 @@ class MpcStatus(IntEnum):
     INPUT_NOT_FINITE = 3    # a measurement of the sample period or the reference was NaN or infinite
     INPUT_IMPLAUSIBLE = 4   # a measurement of the sample period or the reference was finite but outside
                             # [y_plausible_min, y_plausible_max] (3 wins if both)
+    PHASE_INVALID = 5       # phase_source "input" and the phase input flagged not valid at the sample instant
+                            # (e.g. the LiDAR's phase estimate not locked): the command ramps to zero, the
+                            # memory's phase does not advance (3 and 4 take precedence)
     # 3 and 4 (SampledMPC): the rejected measurements are left out of the sample period's mean and the
     # MPC goes on (on the last good sample held, if none is left); the command ramps to zero if the
     # reference was rejected or no good measurement came for more than HOLD_SAMPLES periods
