@@ -462,6 +462,30 @@ def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus, ma
     assert not all_fail or 2 in s_py       # the path where every attempt fails is covered too
 
 
+def test_python_and_c_controllers_agree_while_the_phase_is_not_valid(project_fmus):
+    """Fed the identification run's torque with the task phase, and the phase flagged not valid
+    (phase_valid = 0, as Lidar.phase_valid when the rig loses the arm) from 8 s to 9 s, once the
+    MPC runs: both controller FMUs ramp the command to zero with status 5 alike and go on with
+    the MPC afterwards, the same commands (1e-6 N) and statuses."""
+    from fmpy.util import read_csv
+    from harness import FmuHarness
+    m1 = read_csv(MODEL_DATA)["Task.M1_meas"][:11000]
+    runs = {}
+    for fmu in ("Controller", "ControllerC"):
+        dut = FmuHarness(project_fmus / f"{fmu}.fmu", ["M1_meas", "phase", "phase_valid"], ["F_cmd", "status"],
+                         {"M1_ref": -3.0, "warmup_gain": 50.0}, stop=20.0)
+        outs = [dut.step(1e-3, M1_meas=float(y), phase=(k * 1e-3 / 6.0) % 1.0,
+                         phase_valid=0 if 8000 <= k < 9000 else 1) for k, y in enumerate(m1)]
+        dut.close()
+        runs[fmu] = (np.array([o["F_cmd"] for o in outs]), np.array([o["status"] for o in outs]))
+    (F_py, s_py), (F_c, s_c) = runs["Controller"], runs["ControllerC"]
+    assert np.max(np.abs(F_py - F_c)) <= 1e-6
+    assert np.array_equal(s_py, s_c)
+    lost = slice(8000, 9000)
+    assert np.all(s_py[lost][1:] == 5) and 0 in s_py[:8000] and 0 in s_py[9100:]
+    assert np.all(np.diff(F_py[lost]) <= 1e-12) and F_py[8990] < F_py[7990]   # ramping down, never up
+
+
 @pytest.mark.slow     # a second ControllerC build (fmpy's cmake)
 def test_controller_c_sources(project_fmus, tmp_path):
     """C99 with -Wall -Wextra -Werror -pedantic; no heap or file use outside instantiation;

@@ -30,7 +30,7 @@ from .extraction import Estimate
 
 @dataclass(frozen=True)
 class PredictorSettings:
-    jerk_psd: float = 400.0        # (rad/s^3)^2 s: white-jerk spectral density of the motion model
+    jerk_psd: float = 100.0        # rad^2/s^5: white-jerk spectral density of the motion model
     sigma_phi: float = 0.002       # rad: the fit's angle noise per frame (measured by bench/bench_lidar.py)
     sigma_rate: float = 0.15       # rad/s: the fit's rate noise per frame
     max_horizon: float = 0.25      # s: longest extrapolation from the last valid frame
