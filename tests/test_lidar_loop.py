@@ -157,3 +157,31 @@ def test_controller_ramps_the_support_down_while_the_phase_is_not_valid(small_mo
         assert ctrl.status == MpcStatus.PHASE_INVALID and u == pytest.approx(max(0.0, u0 - (j + 1) * du))
     ctrl.step(k * dt, -1.0, -3.0, (k / P) % 1.0)
     assert ctrl.status != MpcStatus.PHASE_INVALID
+
+
+@pytest.mark.slow   # 24 s of the six-FMU loop
+def test_exo_falls_back_safely_when_every_sensor_dies(project_fmus, tmp_path):
+    """`exo` as shipped with all 8 sensors failing at 20 s (an event on failed_sensors): the
+    MPC ran on the LiDAR's phase before (status 0), the phase drops within 0.3 s of the last
+    frame plus a frame, the support then ramps to zero at the rate limit (150 N in 75 ms)
+    with status 5 and stays there; every recorded value is finite."""
+    from conftest import ROOT
+
+    from cosim.runner import run_scenario
+    path = tmp_path / "exo_dead.toml"
+    path.write_text(f'[scenario]\nbase = "{ROOT}/cosim/scenarios/exo.toml"\nname = "exo_dead"\nstop = 24.0\n'
+                    f'[components]\nController = {{ fmu = "{project_fmus}/ControllerC.fmu" }}\n'
+                    f'Lidar = {{ fmu = "{project_fmus}/Lidar.fmu" }}\n'
+                    '[[events]]\ntime = 20.0\nset = { "Lidar.failed_sensors" = 255 }\n')
+    summary, r = run_scenario(path, None)
+    assert summary["complete"]
+    t = r["time"]
+    for name in r.dtype.names:
+        assert np.all(np.isfinite(r[name])), name
+    before = (t > 14.0) & (t < 20.0)
+    assert np.all(r["Lidar.phase_valid"][before] == 1) and np.any(r["Controller.status"][before] == 0)
+    gone = t >= 20.0 + 0.3 + 0.05
+    assert np.all(r["Lidar.phase_valid"][gone] == 0)
+    off = t >= 20.0 + 0.3 + 0.05 + 0.075 + 0.02
+    assert np.all(r["Controller.F_cmd"][off] == 0.0) and np.all(r["Controller.status"][off] == 5)
+    assert np.all(r["Cobot.F_sup"][t >= 21.0] < 1.0)
