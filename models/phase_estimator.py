@@ -54,8 +54,8 @@ class PhaseSettings:
     sigma_df: float = 0.03         # 1/s: the error of the path rate
     min_slope: float = 0.6         # least f'(s) at which a move measures the phase (its peak is 1.875)
     max_off_path: float = 0.1      # rad: farthest distance of the pose from the path line
-    rate_walk: float = 1e-6        # (1/s)^2 per s: random walk of the phase rate
-    phase_walk: float = 1e-6       # cycles^2 per s: random walk of the phase
+    rate_walk: float = 1e-10       # (1/s)^2 per s: random walk of the phase rate
+    phase_walk: float = 1e-9       # cycles^2 per s: random walk of the phase
     gate: float = 0.08             # cycles: largest accepted innovation
     relock_after: int = 8          # rejected measurements in a row that restart the lock
     lost_after: float = 0.3        # s without a valid pose after which the phase is LOST

@@ -73,6 +73,7 @@ class PosePredictor:
             big = np.diag([self.s.sigma_phi ** 2, self.s.sigma_rate ** 2, 10.0 ** 2])
             self.P = [big.copy(), big.copy()]
             self.t = e.t_ref
+            self._cache()
             return True
         h = e.t_ref - self.t
         F, Q = _transition(h), _process_noise(h, self.s.jerk_psd)
@@ -86,19 +87,28 @@ class PosePredictor:
             IKH = np.eye(3) - K @ H
             self.P[j] = IKH @ P @ IKH.T + K @ R @ K.T      # Joseph form: stays symmetric positive
         self.t = e.t_ref
+        self._cache()
         return True
+
+    def _cache(self) -> None:
+        """The state as Python floats, for `predict`."""
+        self._x_list = [tuple(float(v) for v in self.x[:, j]) for j in range(2)]
+        self._P_list = [P.tolist() for P in self.P]
 
     def predict(self, t: float) -> Prediction | None:
         """The pose at time t (None before the first valid frame)."""
         if self.x is None:
             return None
+        # runs every step: scalar arithmetic, the first rows of F x and F P F' + Q(age) only
         age = t - self.t
         h = min(max(age, 0.0), self.s.max_horizon)
-        F = _transition(h)
-        x = F @ self.x
-        std = []
-        for j in range(2):
-            P = F @ self.P[j] @ F.T + _process_noise(max(age, 0.0), self.s.jerk_psd)
-            std.append(math.sqrt(max(P[0, 0], 0.0)))
-        return Prediction((float(x[0, 0]), float(x[0, 1])), (float(x[1, 0]), float(x[1, 1])),
-                          (std[0], std[1]), age <= self.s.max_horizon, age)
+        a = max(age, 0.0)
+        f = (1.0, h, 0.5 * h * h)
+        q = self.s.jerk_psd * a ** 5 / 20.0
+        phi, dphi, std = [], [], []
+        for (x0, x1, x2), P in zip(self._x_list, self._P_list, strict=True):
+            phi.append(x0 + h * x1 + f[2] * x2)
+            dphi.append(x1 + h * x2)
+            var = sum(f[i] * P[i][k] * f[k] for i in range(3) for k in range(3)) + q
+            std.append(math.sqrt(max(var, 0.0)))
+        return Prediction((phi[0], phi[1]), (dphi[0], dphi[1]), (std[0], std[1]), age <= self.s.max_horizon, age)
