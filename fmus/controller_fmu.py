@@ -34,7 +34,8 @@ PORTS = (
                                   "periodic memory with phase_source = 1"),
     input_port("phase_valid", 1, "", "1: the phase input is valid; 0: it is not (e.g. Lidar.phase_valid: the LiDAR's "
                                      "phase estimate not locked). With phase_source = 1, at a sample instant with 0 "
-                                     "the command ramps to zero (status 5) and the memory's phase does not advance"),
+                                     "the memory's phase does not advance and, once the MPC has had its state, the "
+                                     "command ramps to zero (status 5); before, the warm-up feedback commands"),
     output("F_cmd", "N", "support force command for the cobot, in [0, F_cap]"),
     output("status", "", "0 ok, 1 warming up (window not yet full: the warm-up feedback commands), "
                          "2 no usable command (every QP solve attempt failed, or the command was not finite): the "

@@ -139,17 +139,22 @@ def test_all_sensors_dead_drop_the_phase_and_the_prediction_holds(project_fmus):
 
 
 def test_controller_ramps_the_support_down_while_the_phase_is_not_valid(small_model):
-    """SampledMPC (phase_source input): with the phase flagged not valid the command ramps to
-    zero at the rate limit, status PHASE_INVALID; valid again, the MPC goes on."""
+    """SampledMPC (phase_source input): before the MPC has its state, a phase flagged not valid
+    leaves the warm-up feedback commanding (it does not use the phase); once the MPC runs, the
+    command ramps to zero at the rate limit, status PHASE_INVALID; valid again, the MPC goes on."""
     s = MpcSettings(warmup_gain=50.0)
     ctrl = SampledMPC(small_model, s)
     dt, P = small_model.dt, small_model.window.period
     k = 0
+    for _ in range(5):                                          # not locked yet: the warm-up commands
+        ctrl.step(k * dt, -1.0, -3.0, 0.0, phase_valid=False)
+        k += 1
+    assert ctrl.status == MpcStatus.WARMING_UP and ctrl.command > 0
     for _ in range(3 * P):                                     # warm-up and MPC on a phase that advances
         ctrl.step(k * dt, -1.0 + 0.5 * math.sin(2 * math.pi * k / P), -3.0, (k / P) % 1.0)
         k += 1
     u0 = ctrl.command
-    assert ctrl.status in (MpcStatus.OK, MpcStatus.WARMING_UP) and u0 > 0
+    assert ctrl.status == MpcStatus.OK and u0 > 0
     du = s.rate_limit * dt
     for j in range(5):
         u = ctrl.step(k * dt, -1.0, -3.0, (k / P) % 1.0, phase_valid=False)

@@ -107,6 +107,7 @@ typedef struct {
     int by_phase;                            /* phase_source = input (and the model has a period) */
     double *phi;                             /* ring of the samples' unwrapped phases (cycles), as y's */
     int phi_n, phi_head;
+    int valid_n;                             /* samples pushed with a valid phase since one without (<= KEEP) */
     double fraction;                         /* the last finite phase input */
     double *lin_phi, *lin_y, *lin_u;         /* phase_state's scratch: the memory as arrays, oldest first */
 } WindowHistory;
@@ -139,8 +140,10 @@ static double unwrap_phase(double previous, double last_fraction, double fractio
     return previous + (0.0 > step ? 0.0 : step);
 }
 
-static void phase_push(WindowHistory *wh, double fraction) {
+static void phase_push(WindowHistory *wh, double fraction, int valid) {
     double phi;
+    if (!valid) { fraction = NAN; wh->valid_n = 0; }    /* no phase: the state only from the samples since */
+    else if (wh->valid_n < KEEP) wh->valid_n++;
     if (wh->phi_n) phi = unwrap_phase(wh->phi[wh->phi_head], wh->fraction, fraction);
     else phi = isfinite(fraction) ? fraction : 0.0;
     if (isfinite(fraction)) wh->fraction = fraction;
@@ -174,6 +177,7 @@ static int phase_state(const WindowHistory *wh, double *x) {
     int i, k = 0, j, n = wh->y.n < wh->u.n ? wh->y.n : wh->u.n;
     double *phi = wh->lin_phi, *y = wh->lin_y, *u = wh->lin_u, phi_k, back, nu;
     if (wh->phi_n < n) n = wh->phi_n;
+    if (wh->valid_n < n) n = wh->valid_n;
     if (n < HISTORY) return 0;
     for (i = 0; i < n; i++) {               /* the n newest samples as arrays, oldest first: index i is lag n-1-i */
         j = wh->phi_head - (n - 1 - i);
@@ -361,6 +365,7 @@ struct Controller {
     int held;                    /* sample periods in a row without a good value (at most HOLD_SAMPLES + 1) */
     int flag;                    /* the rejection status of the last sample instant (0: none) */
     double lo, hi;               /* the plausible range */
+    int started;                 /* the MPC's state existed at a sample instant (it could run) */
     double command;
 };
 
@@ -381,7 +386,7 @@ static void sampled_step(Controller *c, double t, double y, double r, double tas
     c->last_good = mean;
     history_push(&c->history.y, mean, c->history.kernel, c->history.m);
     lost = c->history.by_phase && !phase_valid;      /* the phase flagged not valid: no phase */
-    if (c->history.by_phase) phase_push(&c->history, lost ? NAN : task_phase);
+    if (c->history.by_phase) phase_push(&c->history, task_phase, !lost);
 #if PHASED
     {   /* the phase of this sample counted as in the training data (SampledMPC._segment_phase) */
         long long k = c->history.by_phase
@@ -390,11 +395,12 @@ static void sampled_step(Controller *c, double t, double y, double r, double tas
         phase = (int)(k < 0 ? k + PERIOD : k);
     }
 #endif
-    ready = !(reference || c->held > HOLD_SAMPLES || lost)
+    ready = !(reference || c->held > HOLD_SAMPLES)
             && (c->history.by_phase ? phase_state(&c->history, c->mpc.x) : window_full(&c->history));
+    c->started = c->started || ready;
     if (reference || c->held > HOLD_SAMPLES) {        /* no reference, or no measurement for too long */
         u = surrogate_ramp_down(&c->mpc, c->flag);
-    } else if (lost) {                                /* the memory cannot be indexed: no support */
+    } else if (lost && c->started) {                  /* the memory cannot be indexed: no support */
         u = surrogate_ramp_down(&c->mpc, STATUS_PHASE_INVALID);
     } else if (!ready) {
         u = surrogate_warm_up(&c->mpc, mean, r);
@@ -476,8 +482,10 @@ void controller_reset(Controller *c, double t0, Variables *v) {
     c->sum = 0.0; c->count = 0; c->rejected = 0; c->last_good = 0.0;
     c->held = HOLD_SAMPLES;   /* no good value yet: the first period without one ramps */
     c->flag = STATUS_OK;
+    c->started = 0;
     c->history.y.n = 0; c->history.y.head = KEEP - 1; c->history.u.n = 0; c->history.u.head = KEEP - 1;
     c->history.phi_n = 0; c->history.phi_head = KEEP - 1; c->history.fraction = 0.0;
+    c->history.valid_n = 0;
     surrogate_reset(&c->mpc);
     schedule_reset(&c->schedule);
     c->disturbance.d = 0.0;

@@ -76,8 +76,9 @@ class WindowHistory:
         """Samples (lags 0 .. n-1, outputs and commands) that stay raw: the recent window."""
         return max(window.q, window.p + 1)
 
-    def push_output(self, y: float, phase: float = math.nan) -> None:
-        """Output y of the newest sample; the task phase is for PhaseHistory (ignored here)."""
+    def push_output(self, y: float, phase: float = math.nan, phase_valid: bool = True) -> None:
+        """Output y of the newest sample; the task phase and its validity are for PhaseHistory
+        (ignored here)."""
         self.y.push(y)
 
     def push_command(self, u: float) -> None:

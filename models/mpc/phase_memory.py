@@ -22,7 +22,8 @@ p commands) stays in time: the surrogate's dynamics are in time, not in phase.
 
 The memory keeps HISTORY_SLACK * P samples more than the model's window, so that a
 cycle up to that much longer than the model's still fits; the state exists (`state`
-is not None) once the history holds one whole cycle before the recent window. The
+is not None) once the history holds one whole cycle before the recent window, of samples
+whose phase was valid (`push_output`). The
 C controller (fmus/controllerc/controller.c) does the same operations in the same
 order.
 """
@@ -81,9 +82,16 @@ class PhaseHistory(WindowHistory):
         super().__init__(model, smoothing, keep=memory_length(model))
         self.phase: list[float] = []
         self._fraction = 0.0
+        self.valid = 0    # samples pushed with a valid phase since the last one without (at most keep)
 
-    def push_output(self, y: float, phase: float = math.nan) -> None:
-        """Output y of the newest sample, taken at the task phase `phase` (a fraction in [0, 1))."""
+    def push_output(self, y: float, phase: float = math.nan, phase_valid: bool = True) -> None:
+        """Output y of the newest sample, taken at the task phase `phase` (a fraction in [0, 1)).
+        A phase flagged not valid is none: it does not advance the phase, and the state is made
+        only of the samples since (a memory whose phases are not the task's is no memory)."""
+        if not phase_valid:
+            phase, self.valid = math.nan, 0
+        else:
+            self.valid = min(self.valid + 1, self.keep)
         if self.phase:
             phi = unwrap_phase(self.phase[-1], self._fraction, phase)
         else:
@@ -97,7 +105,7 @@ class PhaseHistory(WindowHistory):
     def state(self) -> np.ndarray | None:
         """x_k (None until the history holds a whole cycle before the recent window)."""
         w, m = self.model.window, self.model
-        n = min(len(self.y), len(self.u), len(self.phase))
+        n = min(len(self.y), len(self.u), len(self.phase), self.valid)
         if n < self.need:
             return None
         phi = np.array(self.phase[-n:])

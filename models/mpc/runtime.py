@@ -140,6 +140,7 @@ class SampledMPC:
                                         # as may be held, so that the first such period ramps)
         self._flag = MpcStatus.OK       # the rejection status of the last sample instant
         self._plausible = (settings.y_plausible_min, settings.y_plausible_max)
+        self._started = False           # the MPC's state existed at a sample instant (it could run)
         self.command = 0.0
 
     def _segment_phase(self, t: float) -> int:
@@ -159,8 +160,11 @@ class SampledMPC:
         """Feed the measurement at time t (and the task phase, a fraction of the cycle, with
         phase_source "input"); returns the command to apply from t on. With phase_source
         "input", a phase flagged not valid at a sample instant is no phase: the sample enters
-        the memory without advancing its phase and the command ramps to zero (PHASE_INVALID)
-        until the phase is valid again; the MPC then goes on with what it had learnt."""
+        the memory without advancing its phase and, once the MPC has had its state (it could
+        run), the command ramps to zero (PHASE_INVALID) until the phase is valid again; the MPC
+        then goes on with what it had learnt. Before that the warm-up feedback, which does not
+        use the phase, commands as usual (a phase estimate that locks only after the task has
+        started costs nothing then)."""
         lo, hi = self._plausible
         if not math.isfinite(y):
             self._rejected = MpcStatus.INPUT_NOT_FINITE
@@ -182,11 +186,12 @@ class SampledMPC:
         self._sum, self._count, self._rejected = 0.0, 0, MpcStatus.OK
         self._last_good, self._flag = mean, flag
         phase_lost = self.by_phase and not phase_valid
-        self.history.push_output(mean, math.nan if phase_lost else phase)
-        x = None if reference or self._held > HOLD_SAMPLES or phase_lost else self.history.state()
+        self.history.push_output(mean, phase, not phase_lost)
+        x = None if reference or self._held > HOLD_SAMPLES else self.history.state()
+        self._started = self._started or x is not None
         if reference or self._held > HOLD_SAMPLES:   # no reference, or no measurement for too long
             u = self.mpc.ramp_down(flag)
-        elif phase_lost:                             # the memory cannot be indexed: no support
+        elif phase_lost and self._started:           # the memory cannot be indexed: no support
             u = self.mpc.ramp_down(MpcStatus.PHASE_INVALID)
         elif x is None:
             u = self.mpc.warm_up(mean, r)

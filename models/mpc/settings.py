@@ -29,8 +29,9 @@ class MpcStatus(IntEnum):
     INPUT_IMPLAUSIBLE = 4   # a measurement of the sample period or the reference was finite but outside
                             # [y_plausible_min, y_plausible_max] (3 wins if both)
     PHASE_INVALID = 5       # phase_source "input" and the phase input flagged not valid at the sample instant
-                            # (e.g. the LiDAR's phase estimate not locked): the command ramps to zero, the
-                            # memory's phase does not advance (3 and 4 take precedence)
+                            # (e.g. the LiDAR's phase estimate not locked) after the MPC has had its state: the
+                            # command ramps to zero, the memory's phase does not advance (3 and 4 take
+                            # precedence); before, the warm-up feedback commands (status 1)
     # 3 and 4 (SampledMPC): the rejected measurements are left out of the sample period's mean and the
     # MPC goes on (on the last good sample held, if none is left); the command ramps to zero if the
     # reference was rejected or no good measurement came for more than HOLD_SAMPLES periods
