@@ -110,6 +110,14 @@ def plot_lidar(result, out: Path, title: str, params: dict | None) -> list[Path]
             if _has(result, f"Lidar.phi{j}_pred"):
                 axes[2].plot(t, np.degrees(result[f"Lidar.phi{j}_pred"] - result[f"Arm.phi{j}"]), lw=0.8,
                              label=f"phi{j} predicted - true")
+        # before the first frame there is no estimate (zeros): the limits from the errors after it
+        seen = np.cumsum(result["Lidar.valid"] > 0) > 0 if _has(result, "Lidar.valid") else t > 0.1
+        kinds = ("est", "pred") if _has(result, "Lidar.phi1_pred", "Lidar.phi2_pred") else ("est",)
+        errs = [np.degrees(result[f"Lidar.phi{j}_{kind}"][seen] - result[f"Arm.phi{j}"][seen])
+                for j in (1, 2) for kind in kinds]
+        if errs and len(errs[0]):
+            top = 1.1 * max(float(np.abs(e).max()) for e in errs)
+            axes[2].set_ylim(-top, top)
         axes[2].set(ylabel="error (deg)")
         if phase:
             axes[3].plot(t, result["Task.phase"], "k", lw=1.2, label="Task.phase (true)")

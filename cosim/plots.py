@@ -50,7 +50,7 @@ MAX_POINTS = 200_000
 PLOTTED = ("Arm.phi1", "Arm.phi2", "Task.phi1_ref", "Task.phi2_ref", "Arm.x_hand", "Arm.z_hand", "Task.x_hand_ref",
            "Task.z_hand_ref", "Task.M1", "Muscles.M2", "Cobot.F_sup", "Cobot.F_demand", "Task.phase",
            "Lidar.phi1_est", "Lidar.phi2_est", "Lidar.phi1_pred", "Lidar.phi2_pred", "Lidar.phase",
-           "Lidar.phase_status")
+           "Lidar.phase_status", "Lidar.valid")
 
 
 def thinned(result, max_points: int = MAX_POINTS) -> tuple[np.ndarray, int]:
