@@ -465,11 +465,12 @@ def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus, ma
 def test_python_and_c_controllers_agree_while_the_phase_is_not_valid(project_fmus):
     """Fed the identification run's torque with the task phase, and the phase flagged not valid
     (phase_valid = 0, as Lidar.phase_valid when the rig loses the arm) from 8 s to 9 s, once the
-    MPC runs: both controller FMUs ramp the command to zero with status 5 alike and go on with
-    the MPC afterwards, the same commands (1e-6 N) and statuses."""
+    MPC runs: both controller FMUs ramp the command to zero with status 5 alike, warm up again
+    until their memory holds a cycle and a window of valid phases (9 s + 6.5 s) and run the MPC
+    after that: the same commands (1e-6 N) and statuses."""
     from fmpy.util import read_csv
     from harness import FmuHarness
-    m1 = read_csv(MODEL_DATA)["Task.M1_meas"][:11000]
+    m1 = read_csv(MODEL_DATA)["Task.M1_meas"][:17000]
     runs = {}
     for fmu in ("Controller", "ControllerC"):
         dut = FmuHarness(project_fmus / f"{fmu}.fmu", ["M1_meas", "phase", "phase_valid"], ["F_cmd", "status"],
@@ -482,7 +483,8 @@ def test_python_and_c_controllers_agree_while_the_phase_is_not_valid(project_fmu
     assert np.max(np.abs(F_py - F_c)) <= 1e-6
     assert np.array_equal(s_py, s_c)
     lost = slice(8000, 9000)
-    assert np.all(s_py[lost][1:] == 5) and 0 in s_py[:8000] and 0 in s_py[9100:]
+    assert np.all(s_py[lost][1:] == 5) and 0 in s_py[:8000]
+    assert np.all(s_py[9010:15400] == 1) and 0 in s_py[15600:]
     assert np.all(np.diff(F_py[lost]) <= 1e-12) and F_py[8990] < F_py[7990]   # ramping down, never up
 
 
