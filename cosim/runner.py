@@ -65,7 +65,8 @@ def run_scenario(scenario_path, out: Path | None, force: bool = False, progress=
     summary = make_summary(scenario, sim.master, sim.outcome, result, stop)
     summary["warnings"] += spool_warnings(recorder)
     if out is not None:
-        write_results(Path(out), summary, recorder, result, scenario.name if plots else None)
+        write_results(Path(out), summary, recorder, result, scenario.name if plots else None,
+                      lidar_parameters(scenario))
     return summary, result
 
 
@@ -73,12 +74,22 @@ def spool_warnings(recorder) -> list[str]:
     return [f"results table could not be spooled to {r}; kept elsewhere" for r in recorder.relocations]
 
 
-def write_results(out: Path, summary: dict, recorder, result, plot_title: str | None) -> None:
+def lidar_parameters(scenario: Scenario) -> dict | None:
+    """The Lidar component's scenario parameters (its frame plot redraws the rig with them);
+    None without a Lidar."""
+    if "Lidar" not in scenario.components:
+        return None
+    return {var: value for (comp, var), (value, _) in scenario.parameters.items() if comp == "Lidar"}
+
+
+def write_results(out: Path, summary: dict, recorder, result, plot_title: str | None,
+                  lidar: dict | None = None) -> None:
     """The results directory (cosim.results_dir.write): results.csv, summary.json, the plots
-    (titled `plot_title`; None: none)."""
+    (titled `plot_title`; None: none; `lidar`: the Lidar's parameters, for its frame plot)."""
     with deferred():
         try:
-            results_dir.write(out, lambda folder: _fill(folder, summary, result, plot_title), summary["scenario"])
+            results_dir.write(out, lambda folder: _fill(folder, summary, result, plot_title, lidar),
+                              summary["scenario"])
         except results_dir.FallbackWritten as e:
             if e.kept is None and recorder.spool_folders:
                 e.raw = recorder.keep_spool()     # nowhere to write results: the raw table stays
@@ -172,11 +183,11 @@ def _first_row_at(result, t: float) -> int:
     return int(np.searchsorted(result["time"], t - 1e-12, side="left"))
 
 
-def _fill(folder: Path, summary: dict, result, plot_title: str | None) -> None:
+def _fill(folder: Path, summary: dict, result, plot_title: str | None, lidar: dict | None = None) -> None:
     if result is not None:
         write_csv(folder / "results.csv", result)
         if plot_title is not None and len(result) > 1:
-            summary["plots"] = [p.name for p in plot_run(result, folder, plot_title)]
+            summary["plots"] = [p.name for p in plot_run(result, folder, plot_title, lidar)]
     with open(folder / "summary.json", "w") as f:
         json.dump(strict_json(summary), f, indent=2, allow_nan=False)
         f.write("\n")

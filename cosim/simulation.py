@@ -394,11 +394,12 @@ class Simulation:
         cosim.results_dir.FallbackWritten
             The results went to a fallback folder, which it names.
         """
-        from .runner import write_results
+        from .runner import lidar_parameters, write_results
         results_dir.check(Path(out), force)
         result = self._master.recorder.result()
         summary = self._summary(result)
-        write_results(Path(out), summary, self._master.recorder, result, self.scenario.name if plots else None)
+        write_results(Path(out), summary, self._master.recorder, result, self.scenario.name if plots else None,
+                      lidar_parameters(self.scenario))
         return summary
 
     def _require_run(self, what: str) -> None:

@@ -140,6 +140,7 @@ class SampledMPC:
                                         # as may be held, so that the first such period ramps)
         self._flag = MpcStatus.OK       # the rejection status of the last sample instant
         self._plausible = (settings.y_plausible_min, settings.y_plausible_max)
+        self._started = False           # the MPC's state existed at a sample instant (it could run)
         self.command = 0.0
 
     def _segment_phase(self, t: float) -> int:
@@ -155,9 +156,15 @@ class SampledMPC:
     def settled(self) -> bool:
         return self.schedule.settled
 
-    def step(self, t: float, y: float, r: float, phase: float = math.nan) -> float:
+    def step(self, t: float, y: float, r: float, phase: float = math.nan, phase_valid: bool = True) -> float:
         """Feed the measurement at time t (and the task phase, a fraction of the cycle, with
-        phase_source "input"); returns the command to apply from t on."""
+        phase_source "input"); returns the command to apply from t on. With phase_source
+        "input", a phase flagged not valid at a sample instant is no phase: the sample enters
+        the memory without advancing its phase and, once the MPC has had its state (it could
+        run), the command ramps to zero (PHASE_INVALID) until the phase is valid again; the MPC
+        then goes on with what it had learnt. Before that the warm-up feedback, which does not
+        use the phase, commands as usual (a phase estimate that locks only after the task has
+        started costs nothing then)."""
         lo, hi = self._plausible
         if not math.isfinite(y):
             self._rejected = MpcStatus.INPUT_NOT_FINITE
@@ -178,10 +185,14 @@ class SampledMPC:
                 else self._rejected or reference)
         self._sum, self._count, self._rejected = 0.0, 0, MpcStatus.OK
         self._last_good, self._flag = mean, flag
-        self.history.push_output(mean, phase)
+        phase_lost = self.by_phase and not phase_valid
+        self.history.push_output(mean, phase, not phase_lost)
         x = None if reference or self._held > HOLD_SAMPLES else self.history.state()
+        self._started = self._started or x is not None
         if reference or self._held > HOLD_SAMPLES:   # no reference, or no measurement for too long
             u = self.mpc.ramp_down(flag)
+        elif phase_lost and self._started:           # the memory cannot be indexed: no support
+            u = self.mpc.ramp_down(MpcStatus.PHASE_INVALID)
         elif x is None:
             u = self.mpc.warm_up(mean, r)
         else:
