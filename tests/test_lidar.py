@@ -2,6 +2,7 @@
 import math
 
 import numpy as np
+import open3d as o3d
 import pytest
 from harness import FmuHarness
 
@@ -9,7 +10,7 @@ from models.lidar import calibration as cal
 from models.lidar.extraction import ArmExtractor, SensorShot
 from models.lidar.pipeline import LidarPipeline, ReplayedRig, SimulatedRig, world_points
 from models.lidar.replay import ReplayReader, ReplayWriter
-from models.lidar.rig import ArmGeometry, Rig, layout
+from models.lidar.rig import ArmGeometry, Rig, SceneOptions, layout, static_meshes
 
 POSES = [(-0.2355, 0.3934), (1.0, 1.5), (2.6, 3.5), (0.5, 0.6), (-0.6, -0.1)]
 
@@ -35,6 +36,38 @@ def static_errors(rig, poses=POSES, fit_geometry=None):
         assert e.valid and math.isfinite(e.phi1) and math.isfinite(e.phi2)
         errs.append(max(wrapped_deg(e.phi1, p1), wrapped_deg(e.phi2, p2)))
     return errs
+
+
+def one_scene_ranges(rig, i, phi1, phi2):
+    """Sensor i's ranges from one scene holding the static meshes and every moving part
+    placed at the pose: the straightforward rendering the rig's per-part casts must equal."""
+    scene = o3d.t.geometry.RaycastingScene()
+    for m in static_meshes(rig.opts):
+        scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
+    for part, (R, p) in zip(rig._arm.parts, rig._arm.poses(phi1, phi2), strict=True):
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, p
+        mesh = o3d.t.geometry.TriangleMesh.from_legacy(o3d.geometry.TriangleMesh(part.mesh).transform(T))
+        scene.add_triangles(mesh)
+    rays = rig._make_rays(rig.sensors[i])
+    d = np.linalg.norm(rays.numpy().reshape(-1, 6)[:, 3:], axis=1)
+    return scene.cast_rays(rays)["t_hit"].numpy().ravel() * d
+
+
+@pytest.mark.parametrize("geo", [ArmGeometry(), ArmGeometry(r_payload=0.05), ArmGeometry(r_link=0.0)])
+def test_per_part_casts_equal_one_scene_with_the_arm_placed(geo):
+    """Each moving part is cast in its body frame with the rays moved there, only for the rays
+    near its capsule: every ray's range equals the one-scene rendering's to 1e-5 m (float32
+    rays over ~2 m), hits and misses alike."""
+    rig = Rig(layout(8), geo, SceneOptions(), 0.0, 0)
+    rng = np.random.default_rng(5)
+    for phi1, phi2 in POSES + [tuple(x) for x in rng.uniform(-0.5, 3.6, (6, 2))]:
+        for i in range(8):
+            t, _ = rig._hits(i, phi1, phi2)
+            ref = one_scene_ranges(rig, i, phi1, phi2)
+            assert np.array_equal(np.isfinite(t), np.isfinite(ref))
+            ok = np.isfinite(ref)
+            assert np.max(np.abs(t[ok] - ref[ok])) < 1e-5
 
 
 def test_static_pose_within_half_a_degree_with_8_sensors():

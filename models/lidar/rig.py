@@ -11,7 +11,8 @@ World frame = the shoulder frame of the arm: x forward, z up, y along the
 shoulder axis (the arm moves in the plane y = 0). A sensor's own frame is the
 usual camera frame: z along the optical axis, x right, y down.
 
-The scene (Open3D RaycastingScene, rebuilt per shot because the arm moves):
+The scene (Open3D RaycastingScene; the static part cast once per sensor, each moving part
+built once in its body frame and cast with the rays moved into that frame):
 floor, the base stand behind the arm plane, the two arm segments as capsules,
 an optional payload sphere at the hand, the cobot's link pushing on the upper
 arm, and (for calibration only) an asymmetric target of three boxes.
@@ -161,34 +162,50 @@ def _rot_y(phi: float) -> np.ndarray:
     return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
 
 
+class _Part:
+    """One rigid moving part: its mesh in its own body frame, in a scene built once, and the
+    capsule (segment a-b, radius r, body frame) that contains it: a cylinder's and a sphere's
+    vertices lie on their surface, their facets inside."""
+
+    def __init__(self, mesh: o3d.geometry.TriangleMesh, a, b, r: float):
+        self.mesh = mesh
+        self.a, self.b = np.asarray(a, float), np.asarray(b, float)
+        self.radius = r * (1 + 1e-6) + 1e-6
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+
+    @classmethod
+    def capsule(cls, a, b, r: float, resolution: int = 16) -> _Part:
+        return cls(_capsule(a, b, r, resolution), a, b, r)
+
+
 class ArmMeshes:
-    """The moving parts, built once in a reference pose and moved per shot (tensor meshes)."""
+    """The moving parts, each built once in its body frame; `poses(phi1, phi2)` places them.
+    Upper arm: rotated by phi1 about the shoulder; forearm: rotated by phi2 about the elbow;
+    the payload sphere: translated to the hand; the cobot's link bar: translated with its
+    pad (it leaves the pad along +y). The last two never rotate."""
 
     def __init__(self, geo: ArmGeometry):
         self.geo = geo
-        t = o3d.t.geometry.TriangleMesh.from_legacy
-        self.upper = t(_capsule((0, 0, 0), (0, 0, -geo.l1), geo.r1))
-        self.fore = t(_capsule((0, 0, 0), (0, 0, -geo.l2), geo.r2))
-        self.payload = (t(o3d.geometry.TriangleMesh.create_sphere(radius=geo.r_payload, resolution=12))
-                        if geo.r_payload > 0 else None)
-        self.link = (t(_capsule((0, 0, 0), (0, geo.link_length, 0), geo.r_link, 12))
-                     if geo.r_link > 0 else None)
+        o = (0.0, 0.0, 0.0)
+        self.parts = [_Part.capsule(o, (0, 0, -geo.l1), geo.r1), _Part.capsule(o, (0, 0, -geo.l2), geo.r2)]
+        self.payload = geo.r_payload > 0
+        if self.payload:
+            sphere = o3d.geometry.TriangleMesh.create_sphere(radius=geo.r_payload, resolution=12)
+            self.parts.append(_Part(sphere, o, o, geo.r_payload))
+        self.link = geo.r_link > 0
+        if self.link:
+            self.parts.append(_Part.capsule(o, (0, geo.link_length, 0), geo.r_link, 12))
 
-    @staticmethod
-    def _moved(mesh, R, p):
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = R, p
-        return mesh.clone().transform(o3d.core.Tensor(T))
-
-    def at(self, phi1: float, phi2: float) -> list:
+    def poses(self, phi1: float, phi2: float) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(R, p) of each part, body frame -> world: x_world = R x_body + p."""
         g = self.geo
         pts = kin.forward(phi1, phi2, g.l1, g.l2)
-        elbow, hand = np.array([pts.x_elbow, 0.0, pts.z_elbow]), np.array([pts.x_hand, 0.0, pts.z_hand])
-        out = [self._moved(self.upper, _rot_y(phi1), np.zeros(3)), self._moved(self.fore, _rot_y(phi2), elbow)]
-        if self.payload is not None:
-            out.append(self._moved(self.payload, np.eye(3), hand))
-        if self.link is not None:
-            out.append(self._moved(self.link, np.eye(3), link_pad(phi1, g)))
+        out = [(_rot_y(phi1), np.zeros(3)), (_rot_y(phi2), np.array([pts.x_elbow, 0.0, pts.z_elbow]))]
+        if self.payload:
+            out.append((np.eye(3), np.array([pts.x_hand, 0.0, pts.z_hand])))
+        if self.link:
+            out.append((np.eye(3), link_pad(phi1, g)))
         return out
 
 
@@ -197,6 +214,59 @@ def link_pad(phi1: float, g: ArmGeometry) -> np.ndarray:
     on the -n1 side of the upper arm."""
     (e1x, e1z), (n1x, n1z) = kin.direction(phi1), kin.normal(phi1)
     return np.array([g.a_contact * e1x - g.pad_offset * n1x, 0.0, g.a_contact * e1z - g.pad_offset * n1z])
+
+
+def _drop_chance(u: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Chance of no return for rays u (unit, n x 3) meeting surfaces of these normals: none
+    beyond 80 deg incidence, a chance rising linearly from 60 deg."""
+    cos_inc = np.abs(np.einsum("ij,ij->i", u, normals))
+    return np.clip((np.degrees(np.arccos(np.minimum(cos_inc, 1.0))) - 60.0) / 20.0, 0.0, 1.0)
+
+
+class _View:
+    """A sensor's fixed projection: world -> sensor frame (R, t), intrinsics, image size."""
+
+    def __init__(self, s: SensorSpec):
+        T = s.T_sensor_world
+        self.R, self.t, self.origin = T[:3, :3], T[:3, 3], s.T_world_sensor[:3, 3]
+        K = s.K
+        self.fx, self.fy, self.cx, self.cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        self.width, self.height = s.width, s.height
+
+    def box(self, c: np.ndarray, r: float) -> tuple[int, int, int, int] | None:
+        """Pixel box (u0, u1, v0, v1) that holds the image of the sphere (c, r), world; None
+        if the sphere reaches behind the sensor."""
+        x, y, z = self.R @ c + self.t
+        if z - r <= 1e-6:
+            return None
+        zs = (z - r, z + r)
+        us = [self.fx * xx / zz + self.cx for xx in (x - r, x + r) for zz in zs]
+        vs = [self.fy * yy / zz + self.cy for yy in (y - r, y + r) for zz in zs]
+        return math.floor(min(us)) - 1, math.ceil(max(us)) + 1, math.floor(min(vs)) - 1, math.ceil(max(vs)) + 1
+
+
+def _rays_near(view: _View, u: np.ndarray, a: np.ndarray, b: np.ndarray, r: float) -> np.ndarray:
+    """Indices of a sensor's rays (unit directions u, world) that pass within r of the segment
+    a-b (world). Candidates: the pixels of the box that holds the images of the two end
+    spheres (the capsule is their convex hull, so its image is the hull of theirs); then the
+    exact distance between each ray's line and the segment."""
+    boxes = [view.box(a, r), view.box(b, r)]
+    if boxes[0] is None or boxes[1] is None:
+        cand = np.arange(len(u))
+    else:
+        u0, v0 = max(0, min(bx[0] for bx in boxes)), max(0, min(bx[2] for bx in boxes))
+        u1, v1 = min(view.width - 1, max(bx[1] for bx in boxes)), min(view.height - 1, max(bx[3] for bx in boxes))
+        if u0 > u1 or v0 > v1:
+            return np.zeros(0, np.int64)
+        cand = (np.arange(v0, v1 + 1)[:, None] * view.width + np.arange(u0, u1 + 1)).ravel()
+    # |P (d0 + tau w)|^2, P the projection across the ray, least over tau in [0, 1]
+    d0, w = a - view.origin, b - a
+    dw, ww0, dd = float(d0 @ w), float(w @ w), float(d0 @ d0)
+    uc = u[cand]
+    du, wu = uc @ d0, uc @ w
+    tau = np.clip((du * wu - dw) / np.maximum(ww0 - wu * wu, 1e-12), 0.0, 1.0)
+    dist2 = dd + tau * (2 * dw + tau * ww0) - (du + tau * wu) ** 2
+    return cand[dist2 <= r * r]
 
 
 class Rig:
@@ -211,45 +281,66 @@ class Rig:
         self.sigma = noise_sigma
         self.rng = np.random.default_rng(seed)
         self.dead = set(dead_sensors)
-        self._static = [o3d.t.geometry.TriangleMesh.from_legacy(m) for m in static_meshes(self.opts)]
+        static = o3d.t.geometry.RaycastingScene()
+        for m in static_meshes(self.opts):
+            static.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
         self._arm = ArmMeshes(self.geo)
-        self._rays = [self._make_rays(s) for s in sensors]
-        # per sensor, fixed: unit ray directions in the world (incidence) and in the sensor
-        # frame (the returned points), and the length of the pinhole rays (not unit)
-        self._unit = []
-        for s, r in zip(sensors, self._rays, strict=False):
-            d = r.numpy().reshape(-1, 6)[:, 3:]
+        # per sensor, fixed: the unit ray directions in the world (incidence, the moving parts'
+        # casts) and in the sensor frame (the returned points), and the static scene's hits
+        # (range along the ray, m; the chance of no return at that incidence): it never moves.
+        self._unit, self._static = [], []
+        self._views = [_View(s) for s in sensors]
+        for s in sensors:
+            rays = self._make_rays(s)
+            d = rays.numpy().reshape(-1, 6)[:, 3:]
             n = np.linalg.norm(d, axis=1)
             u = d / n[:, None]
-            self._unit.append((u, u @ s.T_sensor_world[:3, :3].T, n))
+            self._unit.append((u, u @ s.T_sensor_world[:3, :3].T))
+            hit = static.cast_rays(rays)
+            t = hit["t_hit"].numpy().ravel() * n
+            self._static.append((t, _drop_chance(u, hit["primitive_normals"].numpy().reshape(-1, 3))))
 
     @staticmethod
     def _make_rays(s: SensorSpec) -> o3d.core.Tensor:
         return o3d.t.geometry.RaycastingScene.create_rays_pinhole(
             o3d.core.Tensor(s.K), o3d.core.Tensor(s.T_sensor_world), s.width, s.height)
 
+    def _hits(self, i: int, phi1: float | None, phi2: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """Range (m, inf: no hit) of the first surface along each of sensor i's rays, and the
+        chance of no return there. The static hits are cached; each moving part is cast in its
+        own body frame (the rays moved by the inverse of its pose: ranges and hits are those of
+        the part moved into the world), only for the rays that pass its capsule."""
+        t_static, drop_static = self._static[i]
+        if phi1 is None:
+            return t_static, drop_static
+        t, drop = t_static.copy(), drop_static.copy()
+        view, u = self._views[i], self._unit[i][0]
+        o = view.origin
+        for part, (R, p) in zip(self._arm.parts, self._arm.poses(phi1, phi2), strict=True):
+            near = _rays_near(view, u, R @ part.a + p, R @ part.b + p, part.radius)
+            if not len(near):
+                continue
+            rays = np.empty((len(near), 6), np.float32)
+            rays[:, :3] = R.T @ (o - p)
+            rays[:, 3:] = u[near] @ R        # (R^T u)^T for each ray
+            hit = part.scene.cast_rays(o3d.core.Tensor(rays))
+            th = hit["t_hit"].numpy()
+            closer = th < t[near]
+            k = near[closer]
+            t[k] = th[closer]
+            drop[k] = _drop_chance(u[k], hit["primitive_normals"].numpy()[closer] @ R.T)
+        return t, drop
+
     def shoot(self, i: int, phi1: float | None, phi2: float | None) -> np.ndarray:
         """Points (n x 3, sensor frame) that sensor i returns with the arm at (phi1, phi2);
         None angles: the arm is not there (background / calibration shots)."""
         if i in self.dead:
             return np.zeros((0, 3))
-        scene = o3d.t.geometry.RaycastingScene()
-        for m in self._static:
-            scene.add_triangles(m)
-        if phi1 is not None:
-            for m in self._arm.at(phi1, phi2):
-                scene.add_triangles(m)
-        hit = scene.cast_rays(self._rays[i])
-        t = hit["t_hit"].numpy().ravel()
-        unit, unit_sensor, dn = self._unit[i]
+        t, drop = self._hits(i, phi1, phi2)
+        unit_sensor = self._unit[i][1]
         s = self.sensors[i]
         idx = np.flatnonzero(np.isfinite(t))
-        rng_m = t[idx] * dn[idx]
-        u = unit[idx]
-        n = hit["primitive_normals"].numpy().reshape(-1, 3)[idx]
-        cos_inc = np.abs(np.einsum("ij,ij->i", u, n))
-        # no return beyond 80 deg incidence, a rising chance of none from 60 deg
-        p_drop = np.clip((np.degrees(np.arccos(np.minimum(cos_inc, 1.0))) - 60.0) / 20.0, 0.0, 1.0)
-        keep = (rng_m >= s.range_m[0]) & (rng_m <= s.range_m[1]) & (self.rng.random(len(idx)) >= p_drop)
+        rng_m = t[idx]
+        keep = (rng_m >= s.range_m[0]) & (rng_m <= s.range_m[1]) & (self.rng.random(len(idx)) >= drop[idx])
         noisy = rng_m[keep] + self.sigma * self.rng.standard_normal(int(keep.sum()))
         return unit_sensor[idx[keep]] * noisy[:, None]   # every ray starts at the sensor's origin
