@@ -7,6 +7,7 @@
     cosim plc [FMU] [--cycle 0.01] [--endpoint opc.tcp://127.0.0.1:4840] [--mode lockstep|free]
               [--param NAME=VALUE ...] [--cert F --key F --trust DIR --user NAME --password-file F]
     cosim plc-cert --out DIR [--host NAME ...] [--days 365]
+    cosim sweep SWEEP.toml --out DIR [--scheduler ADDRESS] [--workers N] [--quiet]
 
 
 Exit status: 0 complete, 1 the run stopped early (FMU error; the results so far
@@ -106,6 +107,27 @@ def cmd_export_ssp(args) -> int:
 # -- end export-ssp ------------------------------------------------------------------------
 
 
+# -- sweep (cosim/sweep/) ------------------------------------------------------------------
+def cmd_sweep(args) -> int:
+    """0: every variant done; 1: some failed, timed out or were lost (their rows say why);
+    2: bad input; 130/143/129: stopped by a signal (the finished variants are kept)."""
+    from .signals import StopFlag, exit_status
+    from .sweep import run_sweep
+    stop = StopFlag()
+    stop.install()
+    table = run_sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers,
+                      progress=not args.quiet, stop=stop)
+    status = table.column("status").to_pylist()
+    counts = {s: status.count(s) for s in dict.fromkeys(status)}
+    print(f"cosim sweep: {len(status)} variants: " + ", ".join(f"{n} {s}" for s, n in counts.items())
+          + f"; table {args.out / 'sweep.csv'}")
+    if stop:
+        print(f"cosim sweep: stopped ({stop.name}); rerun the same command to resume", file=sys.stderr)
+        return exit_status(stop.signum)
+    return 0 if counts.get("done", 0) == len(status) else 1
+# -- end sweep ----------------------------------------------------------------------------
+
+
 # -- plc (cosim/plc/) ----------------------------------------------------------------------
 def cmd_plc(args) -> int:
     """The virtual PLC until SIGINT/SIGTERM: 0 once stopped, 1 if its FMU failed a step, 2 bad input."""
@@ -164,6 +186,16 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="cosim", description="exocosim co-simulation master (FMI 2.0, fmpy)")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -214,6 +246,15 @@ def build_parser() -> argparse.ArgumentParser:
     cert.add_argument("--days", type=int, default=365, help="validity in days (default 365)")
     cert.add_argument("--force", action="store_true", help="write into a folder that is not empty")
     cert.set_defaults(func=cmd_plc_cert)
+    sweep = sub.add_parser("sweep", help="a parameter study: every variant of a sweep file as a Dask task "
+                                          "(docs/sweep.md)")
+    sweep.add_argument("sweep", type=Path, help="sweep TOML file")
+    sweep.add_argument("--out", required=True, type=Path, help="the study's directory (rerun into it to resume)")
+    sweep.add_argument("--scheduler", help="address of a running Dask scheduler (default: a local cluster)")
+    sweep.add_argument("--workers", type=_positive_int, help="worker processes of the local cluster "
+                                                              "(default: the CPU count)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress line")
+    sweep.set_defaults(func=cmd_sweep)
     from .identify import add_parsers
     add_parsers(sub)
     return ap
