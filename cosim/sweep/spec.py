@@ -92,9 +92,20 @@ class SweepSpec:
         return "setting" if name in SETTINGS else "component"
 
 
+SWEEP_DIR = Path(__file__).resolve().parents[1] / "sweeps"
+
+
+def resolve_sweep_path(name_or_path: str | Path) -> Path:
+    """A path, or the name of a study shipped in cosim/sweeps/ (e.g. 'robustness')."""
+    p = Path(name_or_path)
+    if p.exists() or p.suffix == ".toml" or len(p.parts) > 1:
+        return p
+    return SWEEP_DIR / f"{p}.toml"
+
+
 def load_sweep(path: str | Path) -> SweepSpec:
-    """The sweep file, checked and expanded (see the module's contract)."""
-    path = Path(path)
+    """The sweep file (or the name of a shipped study), checked and expanded (see the module's contract)."""
+    path = resolve_sweep_path(path)
     doc = _Table(_load_toml(path, "sweep"), path)
     doc.check_keys(TOP_KEYS)
     sw = doc.table("sweep")

@@ -200,7 +200,6 @@ def _run(spec, out, todo, validation, ident, rows, scheduler, workers, progress,
             print(f"cosim sweep: {spec.name}: {len(todo)} variants on {where} ({n} workers)"
                   + (f"; dashboard {link}" if link else ""), file=sys.stderr)
         sweep = Sweep(client, spec.name)
-        bar = Progress(len(todo), progress)
         by_id = {v.id: v for v in todo}
         last_table = [time.monotonic()]
 
@@ -220,6 +219,7 @@ def _run(spec, out, todo, validation, ident, rows, scheduler, workers, progress,
         if validation is not None and not _complete(out / "validation" / validation.id):
             jobs.insert(0, (validation.id, str(out / "variants" / f"{validation.id}.toml"),
                             str(out / "validation" / validation.id)))
+        bar = Progress(len(jobs), progress)
         outcomes = sweep.execute(jobs, spec.timeout, spec.run_plots, flag, on_outcome, bar.tick)
         if ident is not None and not flag:
             _identify(client, ident, out, todo, validation, outcomes, rows)

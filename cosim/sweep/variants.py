@@ -136,18 +136,18 @@ class _Resolver:
                     value = str((spec.path.parent / value).resolve())   # a file relative to the sweep file
                 sections["parameters"][name] = value
                 keymap[f"parameters.{name}"] = key
-        lines = [f"# variant {index} of the sweep {spec.path} (written by cosim sweep): {spec.name}",
-                 "[scenario]", f"base = {_toml_value(str(base.path.resolve()))}", f"name = {_toml_value(base.name)}"]
+        lines = ["[scenario]", f"base = {_toml_value(str(base.path.resolve()))}", f"name = {_toml_value(base.name)}"]
         lines += [f"{k} = {_toml_value(v)}" for k, v in sections["scenario"].items()]
         for section in ("components", "parameters", "shared"):
             if sections[section]:
                 lines += ["", f"[{section}]"] + [f"{_key(k)} = {_toml_value(v)}" for k, v in sections[section].items()]
-        text = "\n".join(lines) + "\n"
-        h = hashlib.sha256(text.encode())
+        body = "\n".join(lines) + "\n"
+        h = hashlib.sha256(body.encode())       # what it runs; not the comment naming the sweep
         for f, digest in sorted(self._hashes.items()):
             h.update(f"{f}\0{digest}\0".encode())
         for n, fmu in sorted(fmus.items()):
             h.update(f"{n}\0{self.fmu_hash(fmu)}\0".encode())
+        text = f"# variant {index} of the sweep {spec.path} (written by cosim sweep): {spec.name}\n" + body
         return Variant(h.hexdigest()[:16], index, dict(values), text, keymap), keymap
 
     def fmu_hash(self, fmu: Path) -> str:
