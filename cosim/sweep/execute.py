@@ -64,9 +64,12 @@ def run_variant(file: str, out: str, timeout: float | None, event_name: str | No
     from ..results_dir import FallbackWritten
     from ..runner import run_scenario
     t0, started = time.perf_counter(), time.time()
+    worker = ""
     try:
         from distributed import get_worker
-        get_worker().log_event(TOPIC, {"sweep": sweep, "file": file, "start": started})
+        w = get_worker()
+        worker = w.address
+        w.log_event(TOPIC, {"sweep": sweep, "file": file, "start": started})
     except Exception:           # not in a worker (a direct call)
         pass
     flag, finished = TaskStop(), threading.Event()
@@ -101,7 +104,7 @@ def run_variant(file: str, out: str, timeout: float | None, event_name: str | No
         finished.set()
         watcher.join()
     return {"status": status, "error": error, "scenario_error": scenario_error, "wall_time_s": time.perf_counter() - t0, "summary": summary,
-            "start": started, "end": time.time()}
+            "worker": worker, "started": started, "ended": time.time()}
 
 
 class Sweep:

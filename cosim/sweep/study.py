@@ -208,7 +208,7 @@ def _run(spec, out, todo, validation, ident, rows, scheduler, workers, progress,
                 return
             v = by_id[vid]
             err = v.sweep_error(spec.path, *o["scenario_error"]) if o.get("scenario_error") else o["error"]
-            r = tables.row(v, o["status"], err, o["wall_time_s"], o["summary"])
+            r = tables.row(v, o["status"], err, o["wall_time_s"], o["summary"], task=o)
             rows[vid] = r
             layout.write_text(out / "rows" / f"{vid}.json", json.dumps(_jsonable(r)) + "\n")
             if time.monotonic() - last_table[0] > TABLE_EVERY_S:
