@@ -218,7 +218,8 @@ def test_an_interrupted_sweep_keeps_what_finished_and_resumes(project_fmus, tmp_
     """Stopped once the first variant is done (as Ctrl-C stops `cosim sweep`); the rerun skips the
     done variants (their results untouched) and runs the rest."""
     from cosim.signals import StopFlag
-    path = sweep_file(tmp_path, '[grid]\nstop = [3.0]\n"Arm.m_payload" = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0]\n',
+    path = sweep_file(tmp_path, '[grid]\nstop = [3.0]\n"Arm.m_payload" = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0]\n'
+                                '[[plot]]\nmetric = "M1_std_Nm"\nx = "Arm.m_payload"\ny = "stop"\n',
                       extra="run_plots = false")
     out = tmp_path / "out"
     stop = StopFlag()
@@ -245,6 +246,7 @@ def test_an_interrupted_sweep_keeps_what_finished_and_resumes(project_fmus, tmp_
             assert (out / "runs" / x["id"] / "summary.json").stat().st_mtime_ns == stamps[x["id"]]
             assert x == next(d for d in done if d["id"] == x["id"])
     assert rows(out) == second
+    assert (out / "plots" / "M1_std_Nm_vs_Arm.m_payload_and_stop.png").is_file()
 
 
 def test_cli_sweep_on_a_scheduler_by_address(project_fmus, tmp_path, scheduler, capsys):

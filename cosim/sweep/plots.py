@@ -1,5 +1,8 @@
 """The study's PNGs: a metric against one varied name (lines), against two (a heat map).
 
+An axis may also be a metric (the periods in each run's data, `whole_cycles`): its values
+are then the variants' own.
+
 Only variants that are done are drawn. Lines: one per combination of the other varied
 names' values (their values in the legend). A heat map: the metric's mean over the
 other varied names in each cell (the title says over how many, if more than one), an
@@ -36,8 +39,14 @@ def plot_study(rows: list[dict], names: list[str], plots: list[Plot], out: Path,
     if not done:
         return written
     out.mkdir(parents=True, exist_ok=True)
+    every = done
     for p in plots:
+        done = [r for r in every if r.get(p.x) is not None and (p.y is None or r.get(p.y) is not None)]
+        if not done:
+            continue
         others = [n for n in names if n not in (p.x, p.y)]
+        if p.x not in names or (p.y is not None and p.y not in names):
+            others = []          # a metric axis: every variant is its own point
         fig, ax = plt.subplots(figsize=(8, 5))
         if p.y is None:
             xs, place = _axis([r[p.x] for r in done])
@@ -52,6 +61,7 @@ def plot_study(rows: list[dict], names: list[str], plots: list[Plot], out: Path,
                 ax.set_xticks([place[v] for v in xs], [str(v) for v in xs])
             ax.set_xlabel(p.x)
             ax.set_ylabel(p.metric)
+            ax.ticklabel_format(axis="y", useOffset=False)
             ax.grid(alpha=0.3)
             if len(groups) > 1:
                 ax.legend(fontsize=7)

@@ -24,7 +24,7 @@ some values replaced:
     [[plot]]
     metric = "M1_std_Nm"
     x = "Arm.m_payload"                      # lines: one per value of the other varied names
-    y = "Muscles.force_scale"                # with y: a heat map
+    y = "Muscles.force_scale"                # with y: a heat map; x and y: varied names or metrics
 
 What holds:
 * a varied name is a scenario parameter ("Component.variable"), a [scenario] setting
@@ -311,8 +311,8 @@ def _plots(doc: _Table, names: list[str]) -> list[Plot]:
             raise t.error("metric", f"unknown metric {metric!r}; expected one of {', '.join(known)}")
         axes = [t.get("x", str, what="a varied name")] + ([t.get("y", str)] if "y" in entry else [])
         for k, name in zip(("x", "y"), axes, strict=False):
-            if name not in names:
-                raise t.error(k, f"{name!r} is not varied; expected one of {', '.join(names)}")
+            if name not in names and name not in known:
+                raise t.error(k, f"{name!r} is neither varied ({', '.join(names)}) nor a metric")
         if len(axes) == 2 and axes[0] == axes[1]:
             raise t.error("y", "the same name as x")
         plots.append(Plot(metric, axes[0], axes[1] if len(axes) == 2 else None, f"plot[{j}]"))
