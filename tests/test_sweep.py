@@ -246,6 +246,9 @@ def test_an_interrupted_sweep_keeps_what_finished_and_resumes(project_fmus, tmp_
             assert (out / "runs" / x["id"] / "summary.json").stat().st_mtime_ns == stamps[x["id"]]
             assert x == next(d for d in done if d["id"] == x["id"])
     assert rows(out) == second
+    other = sweep_file(tmp_path, '[grid]\nstop = [3.0]\n', name="other.toml")
+    with pytest.raises(ScenarioError, match="holds the sweep 's', not 'other'"):
+        run_sweep(other, out, scheduler=scheduler, progress=False)
     assert (out / "plots" / "M1_std_Nm_vs_Arm.m_payload_and_stop.png").is_file()
 
 

@@ -9,7 +9,7 @@
     DIR/sweep.csv, DIR/sweep.parquet, DIR/plots/*.png   the study (cosim.sweep.table, .plots)
 
 Contract: a sweep writes into DIR only if DIR does not exist, is empty, or holds the
-marker (a sweep's directory: it is resumed, never cleared); never into the working
+marker of a sweep of the same name (it is resumed, never cleared); never into the working
 directory, the home directory or their parents, nor a plain file. Every file it writes
 is written whole under a temporary name and renamed (readers never see half a file).
 """
@@ -26,8 +26,9 @@ from ..results_dir import _protected, existing_parent
 MARKER = ".cosim-sweep"
 
 
-def check(out: Path) -> None:
-    """Raise ScenarioError (file = out) unless the sweep may write into `out`."""
+def check(out: Path, name: str) -> None:
+    """Raise ScenarioError (file = out) unless the sweep `name` may write into `out`: a sweep's
+    directory is resumed by the sweep of the same name only."""
     reason = _protected(out)
     if reason:
         raise ScenarioError(out, "", f"{reason}; name a directory for the sweep")
@@ -37,6 +38,14 @@ def check(out: Path) -> None:
         if any(out.iterdir()) and not (out / MARKER).is_file():
             raise ScenarioError(out, "", f"is a non-empty directory that cosim sweep did not write (no {MARKER}); "
                                          "refusing to write into it")
+        if (out / MARKER).is_file():
+            try:
+                other = json.loads((out / MARKER).read_text()).get("name")
+            except (OSError, ValueError):
+                other = None
+            if other != name:
+                raise ScenarioError(out, "", f"holds the sweep {other!r}, not {name!r}; name another directory "
+                                             "(a sweep's directory is resumed by the same sweep only)")
     parent = out if out.is_dir() else existing_parent(out)
     if not os.access(parent, os.W_OK | os.X_OK):
         raise ScenarioError(out, "", f"cannot write there (no write permission: {parent})")

@@ -91,7 +91,7 @@ def run_sweep(sweep, out, scheduler=None, workers=None, progress=True, stop=None
                                               "(the scheduler's workers run the variants)")
     if workers is not None and not (isinstance(workers, int) and workers >= 1):
         raise ScenarioError("--workers", "", f"expected an integer >= 1, got {workers!r}")
-    layout.check(out)
+    layout.check(out, spec.name)
     ident = parse_identify(spec.identify, spec.path) if spec.identify is not None else None
     variants = resolve(spec)
     validation = _validation_variant(spec, ident) if ident else None
