@@ -262,3 +262,37 @@ def test_cli_sweep_on_a_scheduler_by_address(project_fmus, tmp_path, scheduler, 
     assert main(["sweep", str(path), "--out", str(tmp_path), "--scheduler", "tcp://127.0.0.1:1", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith(f"cosim: error: {tmp_path}: is a non-empty directory") or "--scheduler" in err[-1], err
+
+
+# -- the [identify] step ------------------------------------------------------------------------
+IDENTIFY = ('[grid]\nstop = [30.0, 36.0]\n[identify]\ninput = "Cobot.F_demand"\noutput = "Task.M1_meas"\n'
+            'method = "delay-dmdc"\noptions = {{ {options} }}\nvalidation = "sysid_val"\n')
+
+
+@pytest.mark.parametrize("options,key,says", [
+    ('rank = 0', "identify.options", "--rank"),
+    ('order = 4', "identify.options", "--order: only for --method"),
+    ('dleays = 5', "identify.options", "unrecognized arguments"),
+])
+def test_identify_options_are_checked_as_the_command_line_checks_them(tmp_path, options, key, says):
+    from cosim.sweep.identification import parse
+    spec = load_sweep(sweep_file(tmp_path, IDENTIFY.format(options=options), "sysid"))
+    with pytest.raises(ScenarioError) as e:
+        parse(spec.identify, spec.path)
+    assert e.value.file == str(spec.path) and e.value.key == key and says in e.value.message, str(e.value)
+
+
+@pytest.mark.slow
+def test_identify_step_fits_and_validates_each_variant_and_resumes(project_fmus, tmp_path, scheduler):
+    path = sweep_file(tmp_path, IDENTIFY.format(options='dt = 0.01, delays = 10, period = "6", rank = 10'), "sysid",
+                      extra="run_plots = false")
+    out = tmp_path / "out"
+    r = run_sweep(path, out, scheduler=scheduler, progress=False).to_pylist()
+    assert [x["status"] for x in r] == ["done", "done"], [x["error"] for x in r]
+    for x in r:
+        report = json.loads((out / "models" / f"{x['id']}.json").read_text())
+        assert x["fit_horizon"] == report["fit_horizon"] and 0 < x["fit_horizon"] <= 100
+        assert x["whole_cycles"] == round(x["stop"] / 6.0)
+    stamp = (out / "models" / f"{r[0]['id']}.json").stat().st_mtime_ns
+    again = run_sweep(path, out, scheduler=scheduler, progress=False).to_pylist()
+    assert again == r and (out / "models" / f"{r[0]['id']}.json").stat().st_mtime_ns == stamp

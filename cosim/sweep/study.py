@@ -105,10 +105,11 @@ def run_sweep(sweep, out, scheduler=None, workers=None, progress=True, stop=None
     todo: list[Variant] = []
     for v in variants:
         r = layout.read_row(out, v.id)
-        if r is not None and (ident is None or all(k in r for k in ("fit_1step",))):
-            rows[v.id] = r
+        if r is not None:         # done earlier: its row, at its place in this sweep
+            rows[v.id] = r | {"index": v.index} | {n: tables.display(x) for n, x in v.values.items()}
         else:
             todo.append(v)
+    unfitted = [v for v in variants if ident is not None and v.id in rows and "fit_1step" not in rows[v.id]]
     own_flag = stop is None
     flag = stop if stop is not None else StopFlag()
     restore = _install(flag) if own_flag else None
@@ -116,8 +117,8 @@ def run_sweep(sweep, out, scheduler=None, workers=None, progress=True, stop=None
         if progress and len(todo) < len(variants):
             print(f"cosim sweep: {spec.name}: {len(variants) - len(todo)} of {len(variants)} variants done "
                   "earlier, skipped", file=sys.stderr)
-        if todo or (validation and not _complete(out / "validation" / validation.id)):
-            _run(spec, out, todo, validation, ident, rows, scheduler, workers, progress, flag)
+        if todo or unfitted:
+            _run(spec, out, todo, validation, ident, rows, scheduler, workers, progress, flag, unfitted)
     finally:
         if restore:
             restore()
@@ -158,7 +159,7 @@ def _validation_variant(spec: SweepSpec, ident: Identify) -> Variant:
     return resolve(vspec)[0]
 
 
-def _connect(scheduler, workers):
+def _connect(scheduler, workers, jobs: int):
     from distributed import Client, LocalCluster
     if scheduler is not None:
         try:
@@ -179,7 +180,8 @@ def _connect(scheduler, workers):
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+        cluster = LocalCluster(n_workers=min(workers or os.cpu_count() or 1, max(1, jobs)), threads_per_worker=1,
+                               processes=True,
                                host="127.0.0.1", dashboard_address=dashboard, silence_logs=logging.ERROR)
     finally:
         if main:
@@ -187,8 +189,8 @@ def _connect(scheduler, workers):
     return Client(cluster), cluster
 
 
-def _run(spec, out, todo, validation, ident, rows, scheduler, workers, progress, flag) -> None:
-    client, cluster = _connect(scheduler, workers)
+def _run(spec, out, todo, validation, ident, rows, scheduler, workers, progress, flag, unfitted=()) -> None:
+    client, cluster = _connect(scheduler, workers, len(todo) + 1)
     bar = None
     sweep = None
     try:
@@ -222,7 +224,8 @@ def _run(spec, out, todo, validation, ident, rows, scheduler, workers, progress,
         bar = Progress(len(jobs), progress)
         outcomes = sweep.execute(jobs, spec.timeout, spec.run_plots, flag, on_outcome, bar.tick)
         if ident is not None and not flag:
-            _identify(client, ident, out, todo, validation, outcomes, rows)
+            fit = [v for v in by_id.values() if rows.get(v.id, {}).get("status") == "done"] + unfitted
+            _identify(client, ident, out, fit, validation, outcomes, rows)
     finally:
         if bar is not None:
             bar.close()
