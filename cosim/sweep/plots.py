@@ -81,10 +81,13 @@ def plot_study(rows: list[dict], names: list[str], plots: list[Plot], out: Path,
             im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
             ax.set_xticks(range(len(xs)), [f"{v:g}" if isinstance(v, float) else str(v) for v in xs])
             ax.set_yticks(range(len(ys)), [f"{v:g}" if isinstance(v, float) else str(v) for v in ys])
+            lo, hi = np.nanmin(grid), np.nanmax(grid)
             for i in range(len(ys)):
                 for j in range(len(xs)):
-                    if math.isfinite(grid[i, j]):
-                        ax.text(j, i, f"{grid[i, j]:.3g}", ha="center", va="center", fontsize=7, color="w")
+                    if math.isfinite(grid[i, j]):   # dark text on the light end of the colour map
+                        light = hi > lo and (grid[i, j] - lo) / (hi - lo) > 0.6
+                        ax.text(j, i, f"{grid[i, j]:.3g}", ha="center", va="center", fontsize=7,
+                                color="k" if light else "w")
             fig.colorbar(im, ax=ax, label=p.metric)
             ax.set_xlabel(p.x)
             ax.set_ylabel(p.y)
