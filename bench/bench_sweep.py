@@ -10,6 +10,10 @@ the usual results (results.csv, summary.json, plots). Figures:
    workers' first imports, the runs, the table and plots, closing): speed-up = serial / this
    (goal >= 1.8);
 3. the same sweep on a cluster that is already up (--scheduler): its speed-up;
+On a shared machine the wall-clock speed-up is bounded by the CPU the two workers get; the
+bench prints the CPU time of each run (serial: the process's; sweep: each task's thread) and the
+share of 2 cores the sweep's runs got (their CPU time / (2 x wall)).
+
 4. the scheduler's overhead per variant: on each worker, the time from one variant's task
    ending to the next one's starting (the scheduler hearing of the end, and the next task
    reaching the worker), mean and max (goal <= 0.2 s); and the workers' idle time per variant
@@ -33,6 +37,12 @@ from bench.common import ROOT
 
 def load() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _share(rows: list[dict], wall: float, workers: int) -> str:
+    cpu = sum(r["cpu_time_s"] for r in rows)
+    return (f"runs' CPU {cpu:.1f} s, wall {sum(r['wall_time_s'] for r in rows):.1f} s: "
+            f"{cpu / (workers * wall):.0%} of {workers} cores")
 
 
 def main(argv=None) -> int:
@@ -59,18 +69,20 @@ def main(argv=None) -> int:
     files = tmp / "serial-variants"
     files.mkdir()
     t0 = time.perf_counter()
-    serial_each = []
+    serial_each, serial_cpu = [], []
     for v in variants:
         f = files / f"{v.id}.toml"
         f.write_text(v.text)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         summary, result = run_scenario(f, tmp / "serial" / v.id)
         serial_each.append(time.perf_counter() - t)
+        serial_cpu.append(time.process_time() - c)
         assert summary["complete"], summary["error"]
         if hasattr(result, "close"):
             result.close()
     serial = time.perf_counter() - t0
-    print(f"  serial: {serial:.1f} s ({', '.join(f'{x:.1f}' for x in serial_each)}); load {load()}")
+    print(f"  serial: {serial:.1f} s ({', '.join(f'{x:.1f}' for x in serial_each)}); CPU {sum(serial_cpu):.1f} s "
+          f"({sum(serial_cpu) / serial:.0%} of one core); load {load()}")
 
     t0 = time.perf_counter()
     table = run_sweep(spec, tmp / "local", workers=args.workers, progress=False)
@@ -78,7 +90,7 @@ def main(argv=None) -> int:
     rows = table.to_pylist()
     assert all(r["status"] == "done" for r in rows), [r["error"] for r in rows]
     print(f"  cosim sweep, local cluster of {args.workers}, end to end: {local:.1f} s; "
-          f"speed-up {serial / local:.2f}x (goal >= 1.8); load {load()}")
+          f"speed-up {serial / local:.2f}x (goal >= 1.8); {_share(rows, local, args.workers)}; load {load()}")
 
     with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=None) as cluster:
@@ -87,7 +99,8 @@ def main(argv=None) -> int:
         up = time.perf_counter() - t0
     rows = table.to_pylist()
     assert all(r["status"] == "done" for r in rows), [r["error"] for r in rows]
-    print(f"  cosim sweep on a cluster already up: {up:.1f} s; speed-up {serial / up:.2f}x; load {load()}")
+    print(f"  cosim sweep on a cluster already up: {up:.1f} s; speed-up {serial / up:.2f}x; "
+          f"{_share(rows, up, args.workers)}; load {load()}")
     gaps = []
     by_worker: dict[str, list[dict]] = {}
     for r in rows:

@@ -63,7 +63,7 @@ def run_variant(file: str, out: str, timeout: float | None, event_name: str | No
     from ..observers import SpooledResult
     from ..results_dir import FallbackWritten
     from ..runner import run_scenario
-    t0, started = time.perf_counter(), time.time()
+    t0, started, cpu0 = time.perf_counter(), time.time(), time.thread_time()
     worker = ""
     try:
         from distributed import get_worker
@@ -103,7 +103,8 @@ def run_variant(file: str, out: str, timeout: float | None, event_name: str | No
     finally:
         finished.set()
         watcher.join()
-    return {"status": status, "error": error, "scenario_error": scenario_error, "wall_time_s": time.perf_counter() - t0, "summary": summary,
+    return {"status": status, "error": error, "scenario_error": scenario_error, "wall_time_s": time.perf_counter() - t0,
+            "cpu_time_s": time.thread_time() - cpu0, "summary": summary,
             "worker": worker, "started": started, "ended": time.time()}
 
 

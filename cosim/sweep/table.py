@@ -6,6 +6,8 @@ Columns, in this order (declared once here, both files written from the same pya
   status                     STATUSES
   error                      why it did not finish ("" when done)
   wall_time_s                wall time of its task in the worker (set-up, run, writing results)
+  cpu_time_s                 the CPU time of its task's thread (the run): below wall_time_s when
+                             the machine is shared
   worker, started, ended     the worker that ran it, and when (Unix time, s)
   time_reached_s, real_time_factor, rows   from its summary.json
   <metrics>                  every metric of its summary.json (nested ones as a.b, lists as a[0]),
@@ -72,7 +74,7 @@ def row(variant, status: str, error: str = "", wall_time: float | None = None, s
     r: dict[str, Any] = {"id": variant.id, "index": variant.index}
     r |= {name: display(v) for name, v in variant.values.items()}
     r |= {"status": status, "error": error, "wall_time_s": wall_time}
-    r |= {k: (task or {}).get(k) for k in ("worker", "started", "ended")}
+    r |= {k: (task or {}).get(k) for k in ("cpu_time_s", "worker", "started", "ended")}
     s = summary or {}
     r |= {"time_reached_s": s.get("time_reached"), "real_time_factor": s.get("real_time_factor"),
           "rows": s.get("rows")}
@@ -87,8 +89,8 @@ def build(rows: list[dict], names: list[str]):
     """The pyarrow table of the rows, in expansion order, columns as declared above."""
     import pyarrow as pa
     rows = sorted(rows, key=lambda r: r["index"])
-    head = ["id", "index", *names, "status", "error", "wall_time_s", "worker", "started", "ended", "time_reached_s",
-            "real_time_factor", "rows"]
+    head = ["id", "index", *names, "status", "error", "wall_time_s", "cpu_time_s", "worker", "started", "ended",
+            "time_reached_s", "real_time_factor", "rows"]
     rest: dict[str, None] = {}
     for r in rows:
         rest |= {k: None for k in r if k not in head and not k.startswith("sha256.") and k != "run"}
