@@ -199,7 +199,8 @@ def _run(spec, out, todo, validation, ident, rows, scheduler, workers, progress,
             link = client.dashboard_link if "dashboard" in info.get("services", {}) else None
             where = f"scheduler {client.scheduler.address}" if cluster is None else "a local cluster"
             n = len(info.get("workers", {}))
-            print(f"cosim sweep: {spec.name}: {len(todo)} variants on {where} ({n} workers)"
+            print(f"cosim sweep: {spec.name}: {len(todo)} variant{'' if len(todo) == 1 else 's'} on {where} "
+                  f"({n} worker{'' if n == 1 else 's'})"
                   + (f"; dashboard {link}" if link else ""), file=sys.stderr)
         sweep = Sweep(client, spec.name)
         by_id = {v.id: v for v in todo}
