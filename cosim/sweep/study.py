@@ -34,7 +34,8 @@ from .variants import Variant, resolve
 TABLE_EVERY_S = 5.0            # the table is rewritten at most this often while the sweep runs
 
 
-def run_sweep(sweep, out, scheduler=None, workers=None, progress=True, stop=None):
+def run_sweep(sweep: str | Path | SweepSpec, out: str | Path, scheduler: str | None = None,
+              workers: int | None = None, progress: bool = True, stop: StopFlag | None = None):
     """Run a parameter study: every variant of a sweep file as a Dask task.
 
     Parameters
