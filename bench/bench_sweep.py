@@ -51,6 +51,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--stop", type=float, default=60.0, help="simulated s per variant (mpc: > 12)")
     args = ap.parse_args(argv)
+    import dask
     from distributed import LocalCluster
 
     from cosim.runner import run_scenario
@@ -92,8 +93,10 @@ def main(argv=None) -> int:
     print(f"  cosim sweep, local cluster of {args.workers}, end to end: {local:.1f} s; "
           f"speed-up {serial / local:.2f}x (goal >= 1.8); {_share(rows, local, args.workers)}; load {load()}")
 
-    with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster:
+    # configured as docs/sweep.md asks of a cluster's workers (their profiler off), as run_sweep's own
+    with dask.config.set({"distributed.worker.profile.enabled": False}), \
+            LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                         dashboard_address=None) as cluster:
         t0 = time.perf_counter()
         table = run_sweep(spec, tmp / "up", scheduler=cluster.scheduler_address, progress=False)
         up = time.perf_counter() - t0

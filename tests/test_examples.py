@@ -68,3 +68,17 @@ def test_identify_surrogate(project_fmus, tmp_path):
     assert summary["complete"] and (out / "surrogate.npz").is_file()
     from models.sysid import load_model
     assert load_model(out / "surrogate.npz").dt == 0.01
+
+
+def test_parameter_study(project_fmus, tmp_path):
+    """Three 12 s variants on a local Dask cluster (127.0.0.1, stopped by the sweep)."""
+    import pyarrow.parquet as pq
+    out = tmp_path / "study"
+    text = run_example("parameter_study.py", out)
+    rows = sorted(pq.read_table(out / "sweep.parquet").to_pylist(), key=lambda r: r["Arm.m_payload"])
+    assert [r["Arm.m_payload"] for r in rows] == [0.0, 0.5, 1.0] and all(r["status"] == "done" for r in rows)
+    stds = [m1_std(out / "runs" / r["id"]) for r in rows]
+    assert printed(text, "M1 std growth") == pytest.approx(stds[-1] - stds[0], abs=2e-6)   # 6 decimals, twice
+    # the gravity moment of the payload swings with the upper arm: more payload, more M1 variation
+    assert stds[0] < stds[1] < stds[2]
+    assert (out / "plots" / "M1_std_Nm_vs_Arm.m_payload.png").is_file()

@@ -25,7 +25,8 @@ from pathlib import Path
 from ..signals import StopFlag
 
 TOPIC = "cosim-sweep"          # the workers' events: a variant started
-POLL_S = 0.2                   # the client's and each task's watch interval
+POLL_S = 0.2                   # s: the client's watch interval (outcomes, progress)
+WATCH_S = 1.0                  # s: each task's (its timeout, the sweep's stop: one scheduler request)
 
 
 class TaskStop(StopFlag):
@@ -46,7 +47,7 @@ class TaskStop(StopFlag):
 
 def _watch(flag: TaskStop, done: threading.Event, timeout: float | None, ev) -> None:
     start = time.monotonic()
-    while not done.wait(POLL_S):
+    while not done.wait(WATCH_S):
         if timeout is not None and time.monotonic() - start > timeout:
             flag.set(f"timeout after {timeout:g} s", signal.SIGALRM)
         try:

@@ -180,10 +180,14 @@ def _connect(scheduler, workers, jobs: int):
     import signal
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    # The workers' statistical profiler (a stack sample of the task's thread every 10 ms) is off:
+    # it takes CPU from the runs, and the dashboard's profile page is not what a study needs.
+    import dask
     try:
-        cluster = LocalCluster(n_workers=min(workers or os.cpu_count() or 1, max(1, jobs)), threads_per_worker=1,
-                               processes=True,
-                               host="127.0.0.1", dashboard_address=dashboard, silence_logs=logging.ERROR)
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(n_workers=min(workers or os.cpu_count() or 1, max(1, jobs)), threads_per_worker=1,
+                                   processes=True, host="127.0.0.1", dashboard_address=dashboard,
+                                   silence_logs=logging.ERROR)
     finally:
         if main:
             signal.signal(signal.SIGINT, old)
