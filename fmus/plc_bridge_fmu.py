@@ -1,6 +1,6 @@
 """PlcBridge FMU: the Controller slot's ports, exchanged with a (virtual) PLC over OPC UA.
 
-Each step writes M1_meas, M1_ref and phase to the PLC and reads F_cmd and status back
+Each step writes M1_meas, M1_ref, phase and phase_valid to the PLC and reads F_cmd and status back
 (fmus/plclink/client.py: lock-step runs one PLC cycle per step and waits for it; free-running
 reads what the PLC's last cycle published). The node ids come from mapping_file, or are the
 virtual PLC's (fmus/plclink/namespace.py).
@@ -32,7 +32,7 @@ from fmus.fmu_base import PortSlave, input_port, output, parameter
 from fmus.plclink.client import Credentials, PlcLink
 from fmus.plclink.namespace import DEFAULT_ENDPOINT, MODES, check_endpoint, default_mapping, load_mapping
 
-INPUTS = ("M1_meas", "M1_ref", "phase")
+INPUTS = ("M1_meas", "M1_ref", "phase", "phase_valid")
 OUTPUTS = ("F_cmd", "status")
 SAFE_STATUS = 2     # ControllerC's "no usable command: the command ramps to zero"
 
@@ -61,6 +61,8 @@ PORTS = (
     input_port("M1_meas", 0.0, "N.m", "measured shoulder torque, written to the PLC every step"),
     input_port("M1_ref", -3.0, "N.m", "shoulder torque reference, written to the PLC every step"),
     input_port("phase", 0.0, "1", "task phase (Task.phase), written to the PLC every step"),
+    input_port("phase_valid", 1, "", "1: the phase is valid, 0: not (Lidar.phase_valid), written to the PLC every "
+                                     "step (a mapping file may leave it out: the PLC keeps its own)"),
     output("F_cmd", "N", "the PLC's support force command, clipped to [0, F_cap]; ramps to 0 at safe_rate while "
                          "the link is down"),
     output("status", "", f"the PLC's status (ControllerC's codes: 0 ok, 1 warming up, ...); {SAFE_STATUS} while "
@@ -72,9 +74,9 @@ PORTS = (
 
 
 class PlcBridge(PortSlave):
-    description = ("Bridge to a controller on a (virtual) PLC over OPC UA: writes M1_meas, M1_ref, phase and reads "
-                   "F_cmd, status every step (lock-step or free-running); on a lost link F_cmd ramps to 0 and "
-                   "link_ok drops, and the bridge reconnects")
+    description = ("Bridge to a controller on a (virtual) PLC over OPC UA: writes M1_meas, M1_ref, phase, "
+                   "phase_valid and reads F_cmd, status every step (lock-step or free-running); on a lost link F_cmd "
+                   "ramps to 0 and link_ok drops, and the bridge reconnects")
     ports = PORTS
     default_step = 0.01
 

@@ -131,6 +131,33 @@ def test_the_bridge_without_a_plc_starts_safe_and_connects_once_it_serves(projec
         plc.stop()
 
 
+def test_the_bridge_writes_phase_valid_to_the_plc(project_fmus):
+    """The bridge's phase_valid input (Lidar.phase_valid in `exo`) reaches the PLC's node of the
+    same name at each lock-step step, 0 and back to 1 (ControllerC's own input there)."""
+    import asyncio
+
+    from asyncua import Client, ua
+    from harness import FmuHarness
+
+    async def read(endpoint: str) -> int:
+        async with Client(endpoint) as c:
+            ns = (await c.get_namespace_array()).index(NAMESPACE_URI)
+            return await c.get_node(ua.NodeId("phase_valid", ns)).read_value()
+
+    with PlcProcess(project_fmus / "ControllerC.fmu") as plc:
+        dut = FmuHarness(project_fmus / "PlcBridge.fmu", ["M1_meas", "M1_ref", "phase", "phase_valid"],
+                         ["F_cmd", "status", "link_ok"], {"endpoint": plc.endpoint, "mode": "lockstep"})
+        try:
+            seen = []
+            for valid in (0, 1):
+                y = dut.step(H, M1_meas=-4.0, M1_ref=-4.859, phase=0.25, phase_valid=valid)
+                assert y["link_ok"] == 1
+                seen.append(asyncio.run(read(plc.endpoint)))
+        finally:
+            dut.close()
+    assert seen == [0, 1]
+
+
 @pytest.mark.parametrize("args, says", [
     (["--endpoint", "opc.tcp://192.168.0.10:4840"], "needs security"),
     (["--endpoint", "opc.tcp://0.0.0.0:4840"], "needs security"),
