@@ -30,11 +30,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import time
 from time import process_time
 
+from bench.common import machine
 from cosim.cli import exit_process
 from cosim.config import load_scenario
 from cosim.simulation import Simulation
@@ -116,8 +116,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds of `free`")
     ap.add_argument("--repeat", type=int, default=9, help="alternated repetitions of each variant")
     args = ap.parse_args(argv)
-    print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
-          f"Python {platform.python_version()}; load average before: "
+    print(f"machine: {machine()}; load average before: "
           + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
     n_steps = scenario(args.seconds).n_steps
     print(f"scenario free, first {args.seconds:g} s = {n_steps} base steps of 1 ms; best and median of "

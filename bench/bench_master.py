@@ -21,12 +21,11 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import os
-import platform
 import time
 from collections import deque
 from pathlib import Path
 
+from bench.common import machine
 from cosim.cli import exit_process  # noqa: E402
 from cosim.components import Component  # noqa: E402
 from cosim.config import load_scenario  # noqa: E402
@@ -134,8 +133,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds of `free` for the overhead")
     ap.add_argument("--repeat", type=int, default=3, help="timed repetitions (the best is reported)")
     args = ap.parse_args(argv)
-    print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} cpus, Python {platform.python_version()}")
+    print(f"machine: {machine()}")
     print(f"scenario free, first {args.seconds:g} s, components and steps: "
           + ", ".join(f"{n} {s.step or load_scenario('free').step:g} s"
                       for n, s in load_scenario("free").components.items()))

@@ -85,25 +85,24 @@ def main(argv=None) -> int:
     print(f"  serial: {serial:.1f} s ({', '.join(f'{x:.1f}' for x in serial_each)}); CPU {sum(serial_cpu):.1f} s "
           f"({sum(serial_cpu) / serial:.0%} of one core); load {load()}")
 
-    t0 = time.perf_counter()
-    table = run_sweep(spec, tmp / "local", workers=args.workers, progress=False)
-    local = time.perf_counter() - t0
-    rows = table.to_pylist()
-    assert all(r["status"] == "done" for r in rows), [r["error"] for r in rows]
-    print(f"  cosim sweep, local cluster of {args.workers}, end to end: {local:.1f} s; "
-          f"speed-up {serial / local:.2f}x (goal >= 1.8); {_share(rows, local, args.workers)}; load {load()}")
+    def timed_sweep(label: str, out: Path, goal: str = "", **where) -> tuple[float, list[dict]]:
+        """run_sweep of the spec into `out`, timed end to end; prints its line."""
+        t0 = time.perf_counter()
+        rows = run_sweep(spec, out, progress=False, **where).to_pylist()
+        wall = time.perf_counter() - t0
+        assert all(r["status"] == "done" for r in rows), [r["error"] for r in rows]
+        print(f"  cosim sweep{label}: {wall:.1f} s; speed-up {serial / wall:.2f}x{goal}; "
+              f"{_share(rows, wall, args.workers)}; load {load()}")
+        return wall, rows
+
+    timed_sweep(f", local cluster of {args.workers}, end to end", tmp / "local", " (goal >= 1.8)",
+                workers=args.workers)
 
     # configured as docs/sweep.md asks of a cluster's workers (their profiler off), as run_sweep's own
     with dask.config.set({"distributed.worker.profile.enabled": False}), \
             LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                          dashboard_address=None) as cluster:
-        t0 = time.perf_counter()
-        table = run_sweep(spec, tmp / "up", scheduler=cluster.scheduler_address, progress=False)
-        up = time.perf_counter() - t0
-    rows = table.to_pylist()
-    assert all(r["status"] == "done" for r in rows), [r["error"] for r in rows]
-    print(f"  cosim sweep on a cluster already up: {up:.1f} s; speed-up {serial / up:.2f}x; "
-          f"{_share(rows, up, args.workers)}; load {load()}")
+        up, rows = timed_sweep(" on a cluster already up", tmp / "up", scheduler=cluster.scheduler_address)
     gaps = []
     by_worker: dict[str, list[dict]] = {}
     for r in rows:

@@ -12,6 +12,8 @@ count may set it before or after importing this, as long as it is before numpy.
 from __future__ import annotations
 
 import json
+import os
+import platform
 from pathlib import Path
 
 from cosim.config import load_scenario
@@ -27,6 +29,12 @@ SAMPLE = 0.01           # s, the controller's sample period: F_cmd changes at mo
 _STAND = load_scenario("mpc").parameters      # the stand's shared values (teststand.toml [shared])
 TASK_PERIOD = _STAND[("Task", "period")][0]   # s, one task cycle
 F_CAP = _STAND[("Cobot", "F_cap")][0]         # N, the force cap of the cobot and the MPC
+
+
+def machine() -> str:
+    """The machine line the benches print: host, processor, cores, Python."""
+    return (f"{platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
+            f"Python {platform.python_version()}")
 
 
 def shipped_parameters(name: str) -> dict:
