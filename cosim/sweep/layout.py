@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 from ..config import ScenarioError
@@ -59,12 +60,14 @@ def create(out: Path, sweep_file: Path, name: str) -> None:
                                              "name": name}) + "\n")
 
 
-def write_text(path: Path, text: str) -> None:
-    """`text` into `path`, replaced in one rename."""
+def replace(path: Path, write: Callable[[str], object]) -> None:
+    """`write(tmp)` fills a new file next to `path`, which then replaces `path` in one rename
+    (a reader sees the old file or the new one, never half of one), with the permissions of
+    a file created under the umask."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        write(tmp)
         mask = os.umask(0)
         os.umask(mask)
         os.chmod(tmp, 0o666 & ~mask)
@@ -72,6 +75,11 @@ def write_text(path: Path, text: str) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def write_text(path: Path, text: str) -> None:
+    """`text` into `path`, replaced in one rename."""
+    replace(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def read_row(out: Path, vid: str) -> dict | None:

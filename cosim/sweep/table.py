@@ -21,10 +21,10 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
+
+from . import layout
 
 STATUSES = ("done", "failed", "timeout", "interrupted", "error", "lost", "not run")
 # done: complete; failed: an FMU error stopped the run (results so far in its folder);
@@ -114,20 +114,7 @@ def write(table, out: Path) -> tuple[Path, Path]:
     import pyarrow.csv as pcsv
     import pyarrow.parquet as pq
     paths = out / "sweep.csv", out / "sweep.parquet"
-    for path, writer in zip(paths, (pcsv.write_csv, pq.write_table), strict=True):
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=out)
-        os.close(fd)
-        try:
-            writer(table, tmp)
-            os.chmod(tmp, 0o666 & ~_umask())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+    layout.replace(paths[0], lambda tmp: pcsv.write_csv(table, tmp))
+    layout.replace(paths[1], lambda tmp: pq.write_table(table, tmp))
     return paths
 
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
