@@ -11,10 +11,13 @@ round trip (point 6). Every PLC is a `cosim plc` child process on a free loopbac
    <= 1.5), the master's pacing, the PLC's cycle statistics.
 4. The PLC killed (SIGKILL) at 20 s and started again at 22 s, lock-step and free-running: when
    F_cmd reaches 0 (goal: within 100 ms), its least value (goal >= 0), when the cobot's force
-   falls below 1 N, when link_ok is back, what summary.json's warnings say.
-5. The link alone at a 10 ms cycle (--cycles exchanges, paced by the wall clock, lock-step and
-   free-running): round trip p50/p99 (goal p99 <= 2 ms), exchanges over 2 ms and over one cycle,
-   and the free-running PLC's overruns per 10,000 cycles (goal <= 1).
+   falls below 1 N, when link_ok is back, what summary.json's warnings say; and how fast the
+   cobot's own force control could bring that force below 1 N at all (its delay, bandwidth and
+   rate limit: the demand dropped at once, and ramped at the bridge's safe_rate).
+5. The link alone at a 10 ms cycle (--cycles PLC cycles, paced by the wall clock): lock-step,
+   one exchange per cycle; free-running, the bridge's 1 ms I/O steps. Round trip p50/p99 (goal
+   p99 <= 2 ms), exchanges over 2 ms and over one cycle, and the free-running PLC's overruns
+   per 10,000 cycles (goal <= 1).
 
     python -m bench.bench_plc [--stop 60] [--cycles 10000] [--only 1,2,3,4,5]
 """
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import tempfile
 import time
@@ -36,6 +40,7 @@ from fmus.build_config import FMU_DIR, ROOT
 
 SCENARIOS = ROOT / "cosim" / "scenarios"
 CYCLE = 0.01          # s: the PLC's cycle, ControllerC's sample period
+IO_STEP = 0.001       # s: the bridge's step in mpc_plc_free (the stand's I/O refresh)
 T_FROM = 12.0         # s: where the metrics start (mpc.toml metrics_from)
 
 
@@ -116,31 +121,62 @@ def kill_and_restart(folder: Path, mode: str, stop: float, kill_at: float = 20.0
             "link_back_at_s": float(back[0]) if len(back) else None, "warnings": s["warnings"]}
 
 
+def cobot_bound(F0: float, safe_rate: float = 2000.0, h: float = 0.001) -> dict:
+    """How fast the cobot's own force control (models/cobot.py, as `mpc` sets it) can bring its
+    force from F0 N, steady, below 1 N: the demand dropped to 0 at once, and ramped at safe_rate."""
+    from cosim.config import load_scenario
+    from fmus.cobot_fmu import Cobot
+    from models.cobot import ForceController
+    shipped = {p.name: p.start for p in Cobot.ports}
+    given = load_scenario("mpc").parameters
+    kw = {k: given.get(("Cobot", k), (shipped[k], None))[0] for k in ("bandwidth", "delay", "rate_limit")}
+    out = {}
+    for name, rate in (("demand to 0 at once", math.inf), (f"demand ramped at {safe_rate:g} N/s", safe_rate)):
+        fc = ForceController(**kw)
+        for _ in range(round(1.0 / h)):
+            fc.step(h, F0)
+        k = 0
+        while fc.step(h, max(0.0, F0 - rate * k * h)) >= 1.0:
+            k += 1
+        out[name] = (k + 1) * h
+    return {"F0_N": F0, **kw, "F_sup_below_1N_after_s": out}
+
+
 def link_round_trips(mode: str, cycles: int) -> dict:
+    """The link alone, as the bridge drives it: lock-step, one exchange per 10 ms cycle, each
+    waited for (PlcLink.exchange); free-running, the bridge's 1 ms I/O steps for `cycles` PLC
+    cycles (PlcLink.refresh: an exchange sent when the last one is back). A round trip is an
+    exchange's wall time, from the caller's sending it to the answer."""
     from fmus.plclink.client import PlcLink
     from fmus.plclink.namespace import default_mapping
     mapping = default_mapping(("M1_meas", "M1_ref", "phase"), ("F_cmd", "status"))
+    period = CYCLE if mode == "lockstep" else IO_STEP
+    steps = cycles if mode == "lockstep" else round(cycles * CYCLE / IO_STEP)
     with PlcProcess(mode=mode) as plc:
         link = PlcLink(plc.endpoint, mapping, mode == "lockstep", timeout=1.0, connect_timeout=5.0)
         assert link.connect(), link.messages()
-        trips, late, lost = np.zeros(cycles), 0, 0
+        trips, late, lost, last = [], 0, 0, 0.0
         w0 = time.perf_counter()
-        for k in range(cycles):
-            due = w0 + k * CYCLE
+        for k in range(steps):
+            due = w0 + k * period
             while (now := time.perf_counter()) < due:
                 time.sleep(min(due - now, 1e-3))
-            out = link.exchange([-4.0 + 0.1 * np.sin(0.01 * k), -4.859, (k * CYCLE / 6.0) % 1.0])
+            inputs = [-4.0 + 0.1 * np.sin(0.001 * k * period / IO_STEP), -4.859, (k * period / 6.0) % 1.0]
+            out = link.exchange(inputs) if mode == "lockstep" else link.refresh(inputs)
             if out is None:
                 lost += 1
                 link.connect()
-            trips[k] = link.round_trip
-            late += time.perf_counter() > due + CYCLE
+            elif link.round_trip != last or mode == "lockstep":
+                trips.append(link.round_trip)
+                last = link.round_trip
+            late += time.perf_counter() > due + period
         link.close()
     stats = plc.output()                 # with the statistics line the PLC prints when stopped
-    trips = trips[trips > 0]
-    return {"mode": mode, "cycles": cycles, "round_trip_p50_ms": float(np.percentile(trips, 50) * 1e3),
-            "round_trip_p99_ms": float(np.percentile(trips, 99) * 1e3), "over_2ms": int(np.sum(trips > 2e-3)),
-            "over_one_cycle": int(np.sum(trips > CYCLE)), "driver_late_cycles": int(late), "lost": lost,
+    a = np.asarray(trips)
+    return {"mode": mode, "plc_cycles": cycles, "exchanges": len(a),
+            "round_trip_p50_ms": float(np.percentile(a, 50) * 1e3),
+            "round_trip_p99_ms": float(np.percentile(a, 99) * 1e3), "over_2ms": int(np.sum(a > 2e-3)),
+            "over_one_cycle": int(np.sum(a > CYCLE)), "driver_late_steps": int(late), "lost": lost,
             "plc": stats.strip().splitlines()[-1]}
 
 
@@ -164,7 +200,9 @@ def main() -> int:
             if ref:
                 report["3 free-running"]["ratio_to_in_process_10ms"] = report["3 free-running"]["M1_std_Nm"] / ref
         if 4 in parts:
-            report["4 kill and restart"] = {m: kill_and_restart(folder, m, args.stop) for m in ("lockstep", "free")}
+            killed = {m: kill_and_restart(folder, m, args.stop) for m in ("lockstep", "free")}
+            killed["the cobot's bound"] = cobot_bound(killed["lockstep"]["F_cmd_at_kill_N"])
+            report["4 kill and restart"] = killed
         if 5 in parts:
             report["5 link at a 10 ms cycle"] = [link_round_trips(m, args.cycles) for m in ("lockstep", "free")]
     report["load"] = f"{load()} at the end"

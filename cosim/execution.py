@@ -334,6 +334,8 @@ class Master:
             outcome.interrupted = True
         finally:
             self.stepping = False
+            if self.ended and pacer is not None:
+                pacer.release()
         self.tick = n
         if self.ended and outcome.terminated is not None and n % every == 0 and recorder.rows == n // every:
             for c in self._ending_at(n, self._stopper):   # the row at the end time
@@ -404,6 +406,8 @@ class Master:
                 and order.index(link.src_component) < order.index(consumer))
 
     def close(self, fatal_component: str | None = None) -> None:
+        if self.pacer is not None:
+            self.pacer.release()          # a paced run closed before its end
         for name, c in self.components.items():
             c.terminate_and_free(fatal=(name == fatal_component))
 

@@ -13,16 +13,26 @@ Contract:
   `tolerance` (default: half a base step of wall time, h / rtf / 2) is an overrun.
   `stats()` reports the overruns, the worst lateness and the lateness percentiles over
   every step (the jitter a device paced by the run would see).
+* While a run is paced (start() to release()) the process is set for it: the objects that
+  exist at start() are frozen out of the garbage collector (gc.freeze: a full collection
+  of an interpreter holding numpy, casadi, Exudyn and asyncua walks about half a million
+  objects, a stall of 0.1 s or more), and the GIL's switch interval is SWITCH_S, so that
+  an FMU's own thread (the PlcBridge's link) holds up a due step by that at most, not by
+  Python's default 5 ms. release() restores both (the collector: unless objects had been
+  frozen before start(), by someone else); it may be called more than once.
 * Without pacing the master never creates a Pacer: nothing changes.
 """
 from __future__ import annotations
 
+import gc
+import sys
 import time
 from collections.abc import Callable
 
 import numpy as np
 
 SPIN_S = 3e-4   # s before a due time that the pacer stops sleeping and spins: more than the OS's sleep overshoot
+SWITCH_S = 1e-4  # s, the GIL's switch interval while paced: well below the half base step an overrun is
 
 
 class Pacer:
@@ -36,9 +46,24 @@ class Pacer:
         self.lateness = np.zeros(n_steps, np.float32)
         self.n = 0                                  # steps waited for
         self.w0 = 0.0
+        self._switch: float | None = None           # the switch interval before start(), until release()
+        self._unfreeze = False                      # release() unfreezes: start() froze a process not frozen
 
     def start(self) -> None:
+        if self._switch is None:
+            self._switch = sys.getswitchinterval()
+            sys.setswitchinterval(min(self._switch, SWITCH_S))
+            self._unfreeze = gc.get_freeze_count() == 0
+            gc.freeze()
         self.w0 = self._clock()
+
+    def release(self) -> None:
+        """The process as it was before start()."""
+        if self._switch is not None:
+            sys.setswitchinterval(self._switch)
+            if self._unfreeze:
+                gc.unfreeze()
+            self._switch = None
 
     def wait(self, n: int) -> None:
         """Return once base step n is due; record how late it starts."""

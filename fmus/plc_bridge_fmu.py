@@ -1,9 +1,13 @@
 """PlcBridge FMU: the Controller slot's ports, exchanged with a (virtual) PLC over OPC UA.
 
 Each step writes M1_meas, M1_ref, phase and phase_valid to the PLC and reads F_cmd and status back
-(fmus/plclink/client.py: lock-step runs one PLC cycle per step and waits for it; free-running
-reads what the PLC's last cycle published). The node ids come from mapping_file, or are the
-virtual PLC's (fmus/plclink/namespace.py).
+(fmus/plclink/client.py). Lock-step: one PLC cycle per step, and the step waits for it.
+Free-running: a step never waits for the link; it takes what the PLC published as far as it has
+come back, and sends this step's inputs unless an exchange is still under way (PlcLink.refresh):
+stepped faster than the PLC's cycle (1 ms in `mpc_plc_free`), the bridge is the stand's I/O,
+refreshed between the PLC's cycles, and the PLC's command reaches the plant within about one
+exchange of its cycle. The node ids come from mapping_file, or are the virtual PLC's
+(fmus/plclink/namespace.py).
 
 What holds for the outputs, whatever the PLC does:
 * F_cmd is finite and in [0, F_cap]: the PLC's command is clipped there; the support never pulls.
@@ -40,11 +44,13 @@ PORTS = (
     parameter("endpoint", DEFAULT_ENDPOINT, "", "OPC UA endpoint of the PLC's server, opc.tcp://host:port; a host "
                                                 "other than loopback needs the security parameters"),
     parameter("mode", "lockstep", "", "lockstep: each step runs one PLC cycle and waits for it (the virtual PLC; "
-                                      "deterministic); free: each step writes the inputs and reads the outputs of "
-                                      "the PLC's last cycle (a PLC on its own clock)"),
+                                      "deterministic); free: a PLC on its own clock; each step sends the inputs and "
+                                      "takes the outputs the PLC last published, without waiting for the link "
+                                      "(may be stepped faster than the PLC's cycle)"),
     parameter("mapping_file", "", "", "TOML file naming the node id of each port ([inputs], [outputs], [control]; "
                                       "docs/plc.md); empty = the virtual PLC's namespace"),
-    parameter("timeout", 0.1, "s", "longest wall time a step waits for the PLC; no answer by then = link lost"),
+    parameter("timeout", 0.1, "s", "longest wall time an exchange with the PLC may take (lock-step: a step waits "
+                                   "for it); no answer by then = link lost"),
     parameter("connect_timeout", 2.0, "s", "longest wall time of one connection attempt (the first one at "
                                            "initialisation, the others in the background)"),
     parameter("safe_rate", 2000.0, "N/s", "while the link is down, F_cmd ramps to 0 at this rate; once it is back, "
@@ -69,7 +75,7 @@ PORTS = (
                          "the link is down or the PLC's command is not finite (no usable command: F_cmd ramps to "
                          "zero)", start=SAFE_STATUS),
     output("link_ok", "", "1 while the PLC answers, 0 while the link is down", start=0),
-    output("round_trip", "s", "wall time of the last step's exchange with the PLC (0 while the link is down)"),
+    output("round_trip", "s", "wall time of the last finished exchange with the PLC (0 while the link is down)"),
 )
 
 
@@ -146,7 +152,8 @@ class PlcBridge(PortSlave):
         if self.lockstep and cycle is not None and abs(dt - cycle) > 1e-9 * max(1.0, cycle):
             raise ValueError(f"lock-step: stepped with {dt:g} s, but the PLC's cycle is {cycle:g} s; step the bridge "
                              "at the PLC's cycle")
-        out = self.link.exchange([v[k] for k in self._inputs])
+        inputs = [v[k] for k in self._inputs]
+        out = self.link.exchange(inputs) if self.lockstep else self.link.refresh(inputs)
         self._log_link()
         if out is None:
             self._safe(dt)

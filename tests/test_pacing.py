@@ -39,6 +39,26 @@ def test_steps_start_when_due_and_late_ones_are_counted_without_drift():
     assert late[41] == pytest.approx(3e-3 - 5e-4, abs=1e-5)
     assert max(late[50:]) < 1e-5                            # back on schedule: anchored at w0, no drift
     assert s["worst_lateness_s"] == pytest.approx(late[41], rel=1e-6)
+    pacer.release()
+
+
+def test_a_paced_run_freezes_the_collector_and_shortens_the_switch_interval_until_released():
+    """While paced (start() to release()) the objects of before are out of the collector and the
+    GIL's switch interval is at most SWITCH_S; release() (twice: harmless) restores both."""
+    import gc
+    import sys
+
+    from cosim.pacing import SWITCH_S
+    before = sys.getswitchinterval()
+    assert gc.get_freeze_count() == 0 and before > SWITCH_S
+    pacer = Pacer(1e-3, 10)
+    pacer.start()
+    try:
+        assert gc.get_freeze_count() > 0 and sys.getswitchinterval() == pytest.approx(SWITCH_S)
+    finally:
+        pacer.release()
+        pacer.release()
+    assert gc.get_freeze_count() == 0 and sys.getswitchinterval() == before
 
 
 def test_rtf_must_be_positive():
@@ -69,8 +89,12 @@ def test_a_paced_run_keeps_wall_time_with_simulated_time(project_fmus, tmp_path)
     from cosim.runner import run_scenario
     f = write_toml(tmp_path / "rt.toml", f'[scenario]\nbase = "{ROOT}/cosim/scenarios/free.toml"\nname = "rt"\n'
                                           'stop = 10.0\nrealtime = true\n')
+    import gc
+    import sys
+    before = sys.getswitchinterval()
     summary, _ = run_scenario(f, None)
     assert summary["complete"]
+    assert sys.getswitchinterval() == before and gc.get_freeze_count() == 0   # the process as it was
     assert summary["wall_time_s"] == pytest.approx(10.0, rel=0.02)
     rt = summary["realtime"]
     assert rt["rtf"] == 1.0 and rt["steps"] == 10000 and rt["wall_behind_at_end_s"] < 0.2

@@ -131,6 +131,53 @@ def test_the_bridge_without_a_plc_starts_safe_and_connects_once_it_serves(projec
         plc.stop()
 
 
+def test_a_free_running_bridge_never_waits_and_a_frozen_plc_is_a_lost_link(project_fmus):
+    """PlcBridge free-running at 1 ms steps (as in `mpc_plc_free`) against a free-running PLC:
+    the PLC's commands come through; the PLC frozen (SIGSTOP, a PLC that stops answering, its
+    socket open) for 1.5 s: no step waits for it (each returns in well under the 0.5 s timeout:
+    a step hands the exchange to the link's thread and takes what has come back), the link is
+    declared lost once an exchange is 0.5 s old (the warning says "no answer within 0.5 s"),
+    F_cmd then falls by safe_rate * 1 ms per step to 0; the PLC resumed (SIGCONT): link_ok is 1
+    again and the PLC's commands come through."""
+    from harness import FmuHarness
+    h, timeout = 0.001, 0.5
+    with PlcProcess(project_fmus / "ControllerC.fmu", mode="free") as plc:
+        dut = FmuHarness(project_fmus / "PlcBridge.fmu", ["M1_meas", "M1_ref", "phase"],
+                         ["F_cmd", "status", "link_ok"], {"endpoint": plc.endpoint, "mode": "free", "timeout": timeout})
+        frozen = False
+        try:
+            def run(seconds: float) -> tuple[list[dict], float]:
+                ys, longest, t_end = [], 0.0, time.monotonic() + seconds
+                while time.monotonic() < t_end:
+                    time.sleep(h)
+                    t0 = time.monotonic()
+                    ys.append(dut.step(h, M1_meas=-4.0, M1_ref=-4.859, phase=0.0))
+                    longest = max(longest, time.monotonic() - t0)
+                return ys, longest
+            ys, _ = run(0.5)
+            assert ys[-1]["link_ok"] == 1 and ys[-1]["F_cmd"] > 0.0   # the warm-up feedback pushes
+            plc.proc.send_signal(signal.SIGSTOP)
+            frozen = True
+            ys, longest = run(1.5)
+            assert longest < timeout / 2, longest
+            ok = np.array([y["link_ok"] for y in ys])
+            assert ok[-1] == 0
+            lost = int(np.argmax(ok == 0))
+            F = np.array([y["F_cmd"] for y in ys])
+            assert np.all(np.diff(F[lost:]) >= -SAFE_RATE * h * (1 + 1e-9)) and F[-1] == 0.0
+            assert np.all(np.array([y["status"] for y in ys[lost:]]) == 2)
+            assert any(f"no answer within {timeout:g} s" in line for line in dut.c.log)
+            plc.proc.send_signal(signal.SIGCONT)
+            frozen = False
+            ys, _ = run(3.0)
+            assert ys[-1]["link_ok"] == 1 and ys[-1]["F_cmd"] > 0.0
+            assert any("back after" in line for line in dut.c.log)
+        finally:
+            if frozen:
+                plc.proc.send_signal(signal.SIGCONT)
+            dut.close()
+
+
 def test_the_bridge_writes_phase_valid_to_the_plc(project_fmus):
     """The bridge's phase_valid input (Lidar.phase_valid in `exo`) reaches the PLC's node of the
     same name at each lock-step step, 0 and back to 1 (ControllerC's own input there)."""

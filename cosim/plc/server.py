@@ -19,6 +19,9 @@ What holds:
   the clients do; each reads the inputs at its start and publishes the outputs after its step.
   A late cycle is not skipped: the following ones run at once until on schedule, so the FMU's
   time stays k * cycle. An overrun is a cycle starting more than half a cycle after its due time.
+* `serve` freezes the objects that exist once the server is up out of the garbage collector
+  (gc.freeze): asyncua's address space is about half a million objects, and a full
+  collection of them would stall the cycles and the clients' requests for about 0.15 s.
 * A failing FMU step puts the PLC in state "fault: <reason>": it cycles no more (a bridge then
   times out and goes to its safe state) and the server stays up to say why.
 """
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import math
 import signal
@@ -317,6 +321,7 @@ async def _serve(plc: VirtualPlc, say: Callable[[str], None]) -> int:
     except BaseException:
         await plc.stop()
         raise
+    gc.freeze()     # the address space and the FMU, built once: out of the collector (module docstring)
     how = "Basic256Sha256 SignAndEncrypt, user " + plc.security.user if plc.security else "security None"
     say(f"cosim plc: serving {plc.host.model_name} ({plc.host.path.name}) at {plc.endpoint}, namespace "
         f"{NAMESPACE_URI}, {plc.mode}, cycle {plc.cycle:g} s, {how}")

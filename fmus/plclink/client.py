@@ -19,6 +19,12 @@ What holds (PlcLink):
   PLC's last finished cycle published. Returns the outputs in mapping order;
   None if the link is down or this cycle failed (an error, a bad status code, no answer
   within `timeout`).
+* refresh(inputs) -> outputs | None: free-running, without waiting (a PLC's I/O refreshed
+  faster than its cycle, a step never blocked by the link): the outputs of the last exchange
+  that has come back (at first those read at connection), and a new exchange with these
+  inputs sent unless one is still under way (then these inputs are dropped: the next call
+  sends fresher ones). An exchange under way for longer than `timeout`, or one that failed,
+  = the link lost (None). round_trip is then the last finished exchange's.
 * peek() -> outputs | None: one Read of the outputs, no Write, no cycle (the outputs at
   initialisation).
 * A failure marks the link down and starts reconnecting in the background, on the link's
@@ -97,6 +103,9 @@ class PlcLink:
         self._write_ids: list[ua.NodeId] = []
         self._read: ua.ReadParameters | None = None
         self._request = 0
+        self._latest: list | None = None     # refresh(): the outputs of the last exchange back
+        self._pending: tuple[concurrent.futures.Future, float, int] | None = None  # refresh(): under way,
+        self._session = 0                    # sent at (perf_counter), in this session (connections so far)
         self._messages: list[tuple[bool, str]] = []
         self._lock = threading.Lock()
         self._closed = False
@@ -126,6 +135,32 @@ class PlcLink:
             return None
         self.round_trip = time.perf_counter() - t0
         return out
+
+    def refresh(self, inputs: Sequence[float | int | bool]) -> list | None:
+        if not self.up:
+            self._pending = None
+            return None
+        if self._pending is not None and self._pending[2] != self._session:
+            self._pending = None             # sent before a reconnection: its answer is not this session's
+        if self._pending is not None:
+            future, sent, _ = self._pending
+            if not future.done():
+                if time.perf_counter() - sent <= self.timeout:
+                    return self._latest
+                future.cancel()
+                self._pending = None
+                self._lost(f"link to {self.endpoint} lost: no answer within {self.timeout:g} s")
+                return None
+            self._pending = None
+            try:
+                self._latest, back = future.result()
+            except Exception as e:
+                self._lost(f"link to {self.endpoint} lost: {_reason(e)}")
+                return None
+            self.round_trip = back - sent
+        self._pending = (asyncio.run_coroutine_threadsafe(self._timed_cycle(inputs), self._loop),
+                         time.perf_counter(), self._session)
+        return self._latest
 
     def peek(self) -> list | None:
         if not self.up:
@@ -186,6 +221,7 @@ class PlcLink:
             await _discard(client)
             raise
         self._client = client
+        self._session += 1
 
     async def _secure(self, client: Client) -> None:
         c = self.credentials
@@ -220,6 +256,7 @@ class PlcLink:
             reads.insert(0, m.control["done"])
         if "cycle" in m.control:
             self.cycle = float(found[m.control["cycle"]].Value)
+        self._latest = [found[t].Value for t in m.outputs.values()]
         self._read = ua.ReadParameters(NodesToRead=[ua.ReadValueId(NodeId=ids[t], AttributeId=ua.AttributeIds.Value)
                                                     for t in reads])
 
@@ -246,6 +283,9 @@ class PlcLink:
         while result[0] != self._request:
             result = await self._read_all()
         return result[1:]
+
+    async def _timed_cycle(self, inputs: Sequence[float | int | bool]) -> tuple[list, float]:
+        return await self._cycle(inputs), time.perf_counter()
 
     async def _read_outputs(self) -> list:
         result = await self._read_all()
