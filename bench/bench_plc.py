@@ -17,7 +17,8 @@ round trip (point 6). Every PLC is a `cosim plc` child process on a free loopbac
 5. The link alone at a 10 ms cycle (--cycles PLC cycles, paced by the wall clock): lock-step,
    one exchange per cycle; free-running, the bridge's 1 ms I/O steps. Round trip p50/p99 (goal
    p99 <= 2 ms), exchanges over 2 ms and over one cycle, and the free-running PLC's overruns
-   per 10,000 cycles (goal <= 1).
+   per 10,000 cycles (goal <= 1); with the CPU time the hypervisor took from the VM meanwhile
+   (its "steal", the stalls no process here can prevent).
 
     python -m bench.bench_plc [--stop 60] [--cycles 10000] [--only 1,2,3,4,5]
 """
@@ -58,6 +59,17 @@ def endpoint(plc: PlcProcess) -> str:
     return f'[parameters]\n"Controller.endpoint" = "{plc.endpoint}"\n'
 
 
+def steal_s() -> float:
+    """s of CPU time the hypervisor has taken from this VM's vCPUs since boot (/proc/stat "steal";
+    0 on a machine that reports none): the stalls no process here can prevent."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
 def load() -> str:
     return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
 
@@ -89,10 +101,12 @@ def references(folder: Path, stop: float) -> dict:
 
 
 def free_running(folder: Path, stop: float) -> dict:
+    stolen = steal_s()
     with PlcProcess(mode="free") as plc:
         s, _ = run_scenario(write(folder, "free", "mpc_plc_free.toml", stop, endpoint(plc)), None)
     return {"complete": s["complete"], "M1_std_Nm": s["metrics"]["M1_std_Nm"], "pacing": s["realtime"],
-            "plc": plc.output().strip().splitlines()[-1], "warnings": s["warnings"]}
+            "plc": plc.output().strip().splitlines()[-1], "host_steal_s": steal_s() - stolen,
+            "warnings": s["warnings"]}
 
 
 def kill_and_restart(folder: Path, mode: str, stop: float, kill_at: float = 20.0, restart_at: float = 22.0) -> dict:
@@ -152,6 +166,7 @@ def link_round_trips(mode: str, cycles: int) -> dict:
     mapping = default_mapping(("M1_meas", "M1_ref", "phase"), ("F_cmd", "status"))
     period = CYCLE if mode == "lockstep" else IO_STEP
     steps = cycles if mode == "lockstep" else round(cycles * CYCLE / IO_STEP)
+    stolen = steal_s()
     with PlcProcess(mode=mode) as plc:
         link = PlcLink(plc.endpoint, mapping, mode == "lockstep", timeout=1.0, connect_timeout=5.0)
         assert link.connect(), link.messages()
@@ -177,7 +192,7 @@ def link_round_trips(mode: str, cycles: int) -> dict:
             "round_trip_p50_ms": float(np.percentile(a, 50) * 1e3),
             "round_trip_p99_ms": float(np.percentile(a, 99) * 1e3), "over_2ms": int(np.sum(a > 2e-3)),
             "over_one_cycle": int(np.sum(a > CYCLE)), "driver_late_steps": int(late), "lost": lost,
-            "plc": stats.strip().splitlines()[-1]}
+            "plc": stats.strip().splitlines()[-1], "host_steal_s": steal_s() - stolen}
 
 
 def main() -> int:

@@ -15,6 +15,7 @@ import pytest
 from conftest import ROOT, write_toml
 
 from cosim.plc.process import PlcProcess, free_port
+from fmus.plclink.client import RETRY_MAX
 from fmus.plclink.namespace import NAMESPACE_URI, check_endpoint, default_mapping, load_mapping
 
 SAFE_RATE = 2000.0   # N/s, PlcBridge.safe_rate's default (the cobot's rate limit)
@@ -50,7 +51,8 @@ def test_lockstep_commands_equal_controller_c_in_process(project_fmus, tmp_path)
 @pytest.mark.slow   # two PLC start-ups (a few s each) and an 8 s run
 def test_a_killed_plc_ramps_the_command_to_zero_and_the_link_recovers(project_fmus, tmp_path):
     """`mpc_plc`, the PLC killed (SIGKILL) at 2 s, where the warm-up commands about 130 N, and
-    started again at 3 s (the lock-step master waits for it to serve): from the step after the
+    started again at 3 s (the lock-step master waits for it to serve and for the link's back-off,
+    up to RETRY_MAX): from the step after the
     kill F_cmd falls by safe_rate * 10 ms per step to 0 and stays at 0 (never below), status 2,
     link_ok 0, the Cobot's force follows it down; the run completes, its warnings say the link
     was lost and came back, and link_ok is 1 again from the recovery to the end, where F_cmd
@@ -67,6 +69,9 @@ def test_a_killed_plc_ramps_the_command_to_zero_and_the_link_recovers(project_fm
                 plc.kill()
             elif ticks[0] == 3000:
                 plc.start()
+                # the master waits out the link's back-off too: unthrottled while the link is down, it
+                # could otherwise finish the run before the link's next attempt
+                time.sleep(2 * RETRY_MAX)
 
         s, r = run_scenario(plc_scenario(tmp_path, "kill", plc.endpoint, 8.0), None, progress=progress)
     assert s["complete"]
@@ -85,7 +90,7 @@ def test_a_killed_plc_ramps_the_command_to_zero_and_the_link_recovers(project_fm
         assert ok[row] == 0 and status[row] == 2
     assert t[k + 10 * n_ramp] - 2.0 <= 0.1 + 1e-9            # at 0 within 100 ms
     back = (t > 3.0) & (ok == 1)
-    assert back.any(), "the link never came back"
+    assert back.any(), f"the link never came back: {s['warnings']}"
     t_back = t[int(np.argmax(back))]
     assert np.all(ok[t >= t_back] == 1)
     after = F[t >= t_back][::10]

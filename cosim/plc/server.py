@@ -17,6 +17,9 @@ What holds:
   on cycle k is due at w0 + k * cycle on the wall clock, w0 half a cycle after that first
   Write (a client writing once per cycle then writes midway between two cycles), whatever
   the clients do; each reads the inputs at its start and publishes the outputs after its step.
+  The wait for a cycle is a thread's sleep (the "plc-timer" thread), not the event loop's timer:
+  the loop's timeout is in whole milliseconds (epoll), which would start every cycle up to 1 ms
+  late; the loop serves the clients meanwhile and starts the cycle when the thread returns.
   A late cycle is not skipped: the following ones run at once until on schedule, so the FMU's
   time stays k * cycle. An overrun is a cycle starting more than half a cycle after its due time.
 * `serve` freezes the objects that exist once the server is up out of the garbage collector
@@ -28,6 +31,7 @@ What holds:
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import gc
 import logging
@@ -95,6 +99,7 @@ class VirtualPlc:
         self.done = 0
         self._enabled = asyncio.Event()        # free-running: the first input was written
         self._server: Server | None = None
+        self._timer: concurrent.futures.ThreadPoolExecutor | None = None   # free-running: the cycles' clock
         self.report: Callable[[str], None] = lambda text: None   # told of a fault when it happens
 
     # -- set-up ------------------------------------------------------------------------
@@ -144,6 +149,9 @@ class VirtualPlc:
         return node.nodeid, variant
 
     async def stop(self) -> None:
+        if self._timer is not None:
+            self._timer.shutdown(wait=False, cancel_futures=True)
+            self._timer = None
         if self._server is not None:
             await self._server.stop()
             self._server = None
@@ -169,6 +177,8 @@ class VirtualPlc:
 
     async def run_free(self) -> None:
         """The free-running cycles (until cancelled)."""
+        if self._timer is None:
+            self._timer = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="plc-timer")
         await self._enabled.wait()
         self.state = "running"
         await self._set("state", self.state)
@@ -177,7 +187,7 @@ class VirtualPlc:
             due = w0 + k * self.cycle
             now = time.perf_counter()
             if now < due:
-                await asyncio.sleep(due - now)
+                await asyncio.get_running_loop().run_in_executor(self._timer, _sleep_until, due)
                 now = time.perf_counter()
             late = now - due
             self.stats.lateness.append(late)
@@ -226,6 +236,12 @@ class VirtualPlc:
         assert server is not None
         node, variant = self._control[key]
         await server.write_attribute_value(node, ua.DataValue(_typed(variant, value)))
+
+
+def _sleep_until(due: float) -> None:
+    """On the timer thread: return at perf_counter() >= due (the OS's sleep, about 0.1 ms late here)."""
+    while (left := due - time.perf_counter()) > 0:
+        time.sleep(left)
 
 
 def _value(data: ua.DataValue):
