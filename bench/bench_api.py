@@ -44,7 +44,7 @@ def scenario(seconds: float, follow: bool = False):
     sc = load_scenario("free")
     sc.stop = sc.start + seconds
     if follow:       # the cobot follows F_cmd (an unconnected input), as in software in the loop
-        value, source = sc.parameters[("Cobot", "mode")]
+        _, source = sc.parameters[("Cobot", "mode")]
         sc.parameters[("Cobot", "mode")] = (1, source)
     return sc
 

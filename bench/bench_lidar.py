@@ -41,6 +41,7 @@ if hasattr(os, "sched_setaffinity"):
 import numpy as np  # noqa: E402
 
 from bench.common import ROOT  # noqa: E402
+from bench.common import run as run_file  # noqa: E402
 from cosim.cli import exit_process  # noqa: E402
 from cosim.lidar_plots import draw_frame  # noqa: E402
 from models import kinematics as kin  # noqa: E402
@@ -164,14 +165,6 @@ def scenario_file(out: Path, name: str, base: str, parameters: dict | None = Non
     return path
 
 
-def run_file(path: Path):
-    from cosim.runner import run_scenario
-    summary, result = run_scenario(path, None)
-    if not summary["complete"]:
-        raise RuntimeError(f"{path}: the run did not complete: {summary['error']}")
-    return summary, result
-
-
 def wrapped(a, b):
     return (np.asarray(a) - np.asarray(b) + 0.5) % 1.0 - 0.5
 
@@ -242,8 +235,7 @@ def exo_runs(out: Path) -> dict:
         t, F, st = r["time"], r["Controller.F_cmd"], r["Controller.status"]
         after = t >= FAIL_AT
         if events:
-            win = (t >= FAIL_AT) & (t >= 12.0)
-            f["M1_std_from_20s_Nm"] = float(np.std(r["Task.M1"][win]))
+            f["M1_std_from_20s_Nm"] = float(np.std(r["Task.M1"][after]))
             f["M1_std_12_20s_Nm"] = float(np.std(r["Task.M1"][(t >= 12.0) & (t < FAIL_AT)]))
             lost = after & (r["Lidar.phase_valid"] == 0)
             f["phase_valid_dropped_at_s"] = float(t[np.argmax(lost)]) if lost.any() else None

@@ -86,12 +86,17 @@ def lockstep_equality(folder: Path, stop: float) -> dict:
             "wall_s": s["wall_time_s"]}
 
 
-def references(folder: Path, stop: float) -> dict:
+def mpc_cobot(name: str) -> float:
+    """The Cobot's parameter `name` in `mpc`: the scenario's value, else the FMU's start value."""
     from cosim.config import load_scenario
     from fmus.cobot_fmu import Cobot
+    shipped = {p.name: p.start for p in Cobot.ports}[name]
+    return load_scenario("mpc").parameters.get(("Cobot", name), (shipped, None))[0]
+
+
+def references(folder: Path, stop: float) -> dict:
     out = {}
-    shipped = {p.name: p.start for p in Cobot.ports}["delay"]
-    delay = load_scenario("mpc").parameters.get(("Cobot", "delay"), (shipped, None))[0]
+    delay = mpc_cobot("delay")
     for name, step, extra in (("in-process 10 ms", CYCLE, ""), ("in-process 1 ms", 0.001, ""),
                               ("in-process 10 ms, cobot delay + 10 ms", CYCLE,
                                f'[parameters]\n"Cobot.delay" = {delay + CYCLE}\n')):
@@ -138,12 +143,8 @@ def kill_and_restart(folder: Path, mode: str, stop: float, kill_at: float = 20.0
 def cobot_bound(F0: float, safe_rate: float = 2000.0, h: float = 0.001) -> dict:
     """How fast the cobot's own force control (models/cobot.py, as `mpc` sets it) can bring its
     force from F0 N, steady, below 1 N: the demand dropped to 0 at once, and ramped at safe_rate."""
-    from cosim.config import load_scenario
-    from fmus.cobot_fmu import Cobot
     from models.cobot import ForceController
-    shipped = {p.name: p.start for p in Cobot.ports}
-    given = load_scenario("mpc").parameters
-    kw = {k: given.get(("Cobot", k), (shipped[k], None))[0] for k in ("bandwidth", "delay", "rate_limit")}
+    kw = {k: mpc_cobot(k) for k in ("bandwidth", "delay", "rate_limit")}
     out = {}
     for name, rate in (("demand to 0 at once", math.inf), (f"demand ramped at {safe_rate:g} N/s", safe_rate)):
         fc = ForceController(**kw)

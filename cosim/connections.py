@@ -30,7 +30,7 @@ class Link:
 INT32 = (-2**31, 2**31 - 1)      # fmi2Integer is a C int
 
 
-def _value_fits(var_type: str, value) -> bool:
+def value_fits(var_type: str, value) -> bool:
     if var_type == "Real":
         return isinstance(value, (int, float)) and not isinstance(value, bool)
     if var_type in ("Integer", "Enumeration"):
@@ -75,7 +75,7 @@ def check_fit(scenario: Scenario, components: dict[str, Component]) -> list[str]
                    con.source)
         if dst is None or src is None:
             continue
-        if _norm_type(dst.type) != _norm_type(src.type):
+        if exchange_type(dst.type) != exchange_type(src.type):
             misfit(con.dst[0], f"{con.dst[1]!r} is {dst.type} but {'.'.join(con.src)} is {src.type}", con.source)
         if dst.type == "String":
             misfit(con.dst[0], f"{con.dst[1]!r}: String connections are not supported", con.source)
@@ -94,7 +94,7 @@ def check_fit(scenario: Scenario, components: dict[str, Component]) -> list[str]
         if v.causality not in SETTABLE_AT_START or v.variability == "constant":
             misfit(comp, f"{name!r} is a {v.variability} {v.causality}; it cannot be set ({source[0]}: "
                          f"{source[1]})", source)
-        elif not _value_fits(v.type, value):
+        elif not value_fits(v.type, value):
             raise ScenarioError(*source, f"{comp}.{name} is {v.type}; expected {_expected(v.type)}, got {value!r}")
         elif (comp, name) in connected:
             con = connected[(comp, name)]
@@ -140,11 +140,11 @@ def check_settable(v: Variable, ref: tuple[str, str], value, connected: dict, so
     if not (v.causality == "input" or (v.causality == "parameter" and v.variability == "tunable")):
         raise ScenarioError(file, key, f"{comp}.{name} is a {v.variability} {v.causality}; {by[1]} can set "
                                        "inputs and tunable parameters only")
-    if not _value_fits(v.type, value):
+    if not value_fits(v.type, value):
         raise ScenarioError(file, key, f"{comp}.{name} is {v.type}; expected {_expected(v.type)}, got {value!r}")
 
 
-def _norm_type(t: str) -> str:
+def exchange_type(t: str) -> str:
     return "Integer" if t == "Enumeration" else t
 
 
@@ -157,7 +157,7 @@ def plan_links(scenario: Scenario, components: dict[str, Component]) -> dict[str
     links: dict[str, list[Link]] = {c: [] for c in components}
     for con in scenario.connections:
         dst_comp, src_comp = components[con.dst[0]], components[con.src[0]]
-        t = _norm_type(dst_comp.variables[con.dst[1]].type)
+        t = exchange_type(dst_comp.variables[con.dst[1]].type)
         dst_block, src_block = dst_comp.inputs[t], src_comp.outputs[t]
         links[con.dst[0]].append(Link(dst_block, dst_block.index[con.dst[1]], src_block, src_block.index[con.src[1]],
                                       con.src[0]))

@@ -266,7 +266,7 @@ class Master:
         period = len(schedule)
         jacobi = sc.coupling == "jacobi"
         stop, pacer, progress, comps = self._stop, self.pacer, self._progress, self.components
-        event_ticks = events.tick_set
+        event_ticks = events.by_tick
         outcome = self.outcome
         n = n0
         due: tuple = ()

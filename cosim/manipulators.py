@@ -16,15 +16,10 @@ from .config import Event
 class EventSchedule:
     def __init__(self, events: list[Event], start: float, step: float):
         self.start, self.step = start, step
-        self._by_tick: dict[int, list[Event]] = defaultdict(list)
-        self.tick_set: set[int] = set()      # the ticks that have events (the master's loop tests it)
+        self.by_tick: dict[int, list[Event]] = defaultdict(list)   # the master's loop tests `tick in by_tick`
         self.applied: list[dict] = []
         for ev in events:
             self.add(ev)
-
-    @property
-    def ticks(self) -> list[int]:
-        return sorted(self._by_tick)
 
     def tick_of(self, time: float) -> int:
         """The first tick at or after `time`."""
@@ -33,11 +28,10 @@ class EventSchedule:
     def add(self, ev: Event) -> None:
         """Schedule one more event (after those already at its tick)."""
         tick = self.tick_of(ev.time)
-        self._by_tick[tick].append(ev)
-        self.tick_set.add(tick)
+        self.by_tick[tick].append(ev)
 
     def apply(self, tick: int, time: float, components: dict[str, Component]) -> None:
-        for ev in self._by_tick.get(tick, ()):
+        for ev in self.by_tick.get(tick, ()):
             comp, var = ev.target
             components[comp].set_value(var, ev.value, time=time)
             self.applied.append({"time": time, "target": f"{comp}.{var}", "value": ev.value})

@@ -116,12 +116,17 @@ def chain_overrides(chain) -> tuple[dict, dict]:
     return overrides, files
 
 
+def _others(ref: tuple[str, str], s: Shared, components) -> str:
+    """The members of `s` other than `ref` among these components, for a message."""
+    return ", ".join(".".join(o) for o in s.members if o != ref and o[0] in components) or \
+        "no other component in this run"
+
+
 def refuse_apart(ref: tuple[str, str], s: Shared, components, source: tuple[str, str], by: str) -> None:
     """Raise the ScenarioError(source) for setting shared member `ref` apart while the run goes on
     (`by`: an event, Simulation.set)."""
-    others = ", ".join(".".join(o) for o in s.members if o != ref and o[0] in components) or \
-        "no other component in this run"
-    raise ScenarioError(*source, f"{'.'.join(ref)} is the shared {s.name} (also {others}): {by} cannot change it "
+    raise ScenarioError(*source, f"{'.'.join(ref)} is the shared {s.name} (also {_others(ref, s, components)}): "
+                                 f"{by} cannot change it "
                                  "in one component")
 
 
@@ -141,13 +146,11 @@ def apply_shared(shared: dict[str, Shared], overrides: dict, files: dict, compon
                                          s.members, (str(file), f"shared.{name}"))}
     for s in shared.values():
         present = [m for m in s.members if m[0] in components]
-        def others(m, present=present) -> str:
-            return ", ".join(".".join(o) for o in present if o != m) or "no other component in this run"
         unit = f" {s.unit}" if s.unit else ""
         for m in present:
             if m in parameters and parameters[m][0] != s.value:
                 v, (f, k) = parameters[m]
-                raise ScenarioError(f, k, f"{'.'.join(m)} = {v!r}, but the system shares it with {others(m)} as "
+                raise ScenarioError(f, k, f"{'.'.join(m)} = {v!r}, but the system shares it with {_others(m, s, components)} as "
                                           f"{s.name} = {s.value!r}{unit} ({s.source[0]}: {s.source[1]}); "
                                           f"set `{s.name} = {v!r}` under [shared] to change it for all of them")
         for ev in events:

@@ -33,7 +33,7 @@ import signal
 import threading
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -41,7 +41,7 @@ from . import results_dir
 from .builder import ScenarioBuilder
 from .components import Component, FMUError
 from .config import Event, Scenario, ScenarioError, load_scenario
-from .connections import check_settable
+from .connections import check_settable, exchange_type, value_fits
 from .execution import Master, RunOutcome
 from .observers import SpooledResult
 from .shared import refuse_apart
@@ -278,7 +278,7 @@ class Simulation:
         c = self._master.components[comp]
         v = c.variables[var]
         if v.causality == "output":
-            block = c.outputs.get(_exchange_type(v.type))
+            block = c.outputs.get(exchange_type(v.type))
             if block is not None and var in block.index and block.published is not None:
                 published, i = block.published, block.index[var]
                 kind = {"Real": float, "Integer": int, "Enumeration": int, "Boolean": bool, "String": str}[v.type]
@@ -303,19 +303,24 @@ class Simulation:
             self._require_started("set")
             target = self._targets[name] = self._target(name, value)
         c, var, vtype = target
-        if not _fits(vtype, value):
+        if not value_fits(vtype, value):
             check_settable(c.variables[var], (c.name, var), value, {}, ("Simulation.set", name), SET)
         c.set_value(var, value, time=self.time)
 
     def _target(self, name: str, value: Value) -> tuple[Component, str, str]:
         comp, var = self._port(name, "Simulation.set")
         c = self._master.components[comp]
-        connected = {con.dst: con for con in self.scenario.connections}
-        check_settable(c.variables[var], (comp, var), value, connected, ("Simulation.set", name), SET)
-        if (comp, var) in self.scenario.shared:
-            refuse_apart((comp, var), self.scenario.shared[(comp, var)], self._master.components,
-                         ("Simulation.set", name), "Simulation.set")
+        self._check_settable(comp, var, value, ("Simulation.set", name), SET, "Simulation.set")
         return c, var, c.variables[var].type
+
+    def _check_settable(self, comp: str, var: str, value: Value, source: tuple[str, str],
+                        by: tuple[str, str] = ("an event", "events"), apart: str = "an event") -> None:
+        """ScenarioError(source) unless `by` may set comp.var to `value` now (connections.check_settable;
+        a shared member set apart by `apart`: shared.refuse_apart)."""
+        connected = {con.dst: con for con in self.scenario.connections}
+        check_settable(self._master.components[comp].variables[var], (comp, var), value, connected, source, by)
+        if (comp, var) in self.scenario.shared:
+            refuse_apart((comp, var), self.scenario.shared[(comp, var)], self._master.components, source, apart)
 
     def schedule(self, time: float, values: Mapping[str, Value]) -> None:
         """Set these inputs or tunable parameters at the first communication point at or after
@@ -324,15 +329,11 @@ class Simulation:
         if not self.time <= time < self.scenario.stop:
             raise ScenarioError("Simulation.schedule", "time", f"expected a time in [now, stop) = [{self.time}, "
                                                                f"{self.scenario.stop}) s, got {time}")
-        connected = {con.dst: con for con in self.scenario.connections}
         events = []
         for name, value in values.items():
             comp, var = self._port(name, "Simulation.schedule")
             source = ("Simulation.schedule", name)
-            check_settable(self._master.components[comp].variables[var], (comp, var), value, connected, source)
-            if (comp, var) in self.scenario.shared:
-                refuse_apart((comp, var), self.scenario.shared[(comp, var)], self._master.components, source,
-                             "an event")
+            self._check_settable(comp, var, value, source)
             events.append(Event(time, (comp, var), value, source))
         for ev in events:
             self._master.events.add(ev)
@@ -376,7 +377,6 @@ class Simulation:
 
     def _summary(self, result: np.ndarray | SpooledResult | None) -> dict:
         from .runner import make_summary, spool_warnings
-        self._require_run("summary")
         stop = self._stop if self._stop is not None else self._master._stop    # names the signal
         summary = make_summary(self.scenario, self._master, self._master.outcome, result, stop)
         summary["warnings"] += spool_warnings(self._master.recorder)
@@ -395,6 +395,7 @@ class Simulation:
             The results went to a fallback folder, which it names.
         """
         from .runner import lidar_parameters, write_results
+        self._require_run("save")
         results_dir.check(Path(out), force)
         result = self._master.recorder.result()
         summary = self._summary(result)
@@ -406,17 +407,3 @@ class Simulation:
         if not self._started:
             raise RuntimeError(f"Simulation.{what}: call initialize() first")
 
-
-def _exchange_type(t: str) -> str:
-    return "Integer" if t == "Enumeration" else t
-
-
-def _fits(vtype: str, value: Any) -> bool:
-    """The fast check of a value set again (check_settable has vetted the port)."""
-    if vtype == "Real":
-        return type(value) is float or (type(value) is int)
-    if vtype == "Boolean":
-        return type(value) is bool
-    if vtype == "String":
-        return type(value) is str
-    return type(value) is int and -2**31 <= value < 2**31

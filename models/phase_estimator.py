@@ -130,7 +130,7 @@ class PhaseEstimator:
         self.t_pose = t
         m = self.measurement(q, dq)
         if m is None:
-            self._at_rest(q, dq)
+            self._at_rest(q)
             return
         frac, sf, nu, snu = m
         if self.status == PhaseStatus.SEARCHING or self.rejected >= self.s.relock_after:
@@ -147,7 +147,7 @@ class PhaseEstimator:
         self._update(nu, np.array([0.0, 1.0]), snu ** 2)
         self.status = PhaseStatus.LOCKED
 
-    def _at_rest(self, q, dq) -> None:
+    def _at_rest(self, q) -> None:
         """A pose at rest in a hold bounds the phase (see the module's docstring)."""
         if self.status == PhaseStatus.SEARCHING:
             return

@@ -17,13 +17,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT
 from fmpy.util import read_csv
 
 import cosim
 from cosim import ScenarioBuilder, ScenarioError, Simulation
 from cosim.config import SCENARIO_DIR
 
-ROOT = Path(__file__).resolve().parents[1]
 # summary.json keys that measure the machine, not the run
 TIMING = {"wall_time_s", "setup_time_s", "real_time_factor"}
 

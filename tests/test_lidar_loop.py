@@ -17,10 +17,10 @@ from models.task import TaskTrajectory, lower_pose
 DT = 1e-3
 
 
-def observer(n_sensors=8, processing_time=0.010, seed=7, period=6.0):
-    rig = Rig(layout(n_sensors), noise_sigma=0.005, seed=seed)
+def observer(processing_time=0.010):
+    rig = Rig(layout(8), noise_sigma=0.005, seed=7)
     pipe = LidarPipeline(SimulatedRig(rig), {"geometry": rig.geo}, processing_time)
-    return RigObserver(pipe, PosePredictor(), PhaseEstimator(PhaseSettings(period=period)), rig.geo)
+    return RigObserver(pipe, PosePredictor(), PhaseEstimator(PhaseSettings(period=6.0)), rig.geo)
 
 
 def test_estimates_are_published_after_the_processing_time():
@@ -170,14 +170,12 @@ def test_exo_falls_back_safely_when_every_sensor_dies(project_fmus, tmp_path):
     MPC ran on the LiDAR's phase before (status 0), the phase drops within 0.3 s of the last
     frame plus a frame, the support then ramps to zero at the rate limit (150 N in 75 ms)
     with status 5 and stays there; every recorded value is finite."""
-    from conftest import ROOT
+    from conftest import ROOT, write_toml
 
     from cosim.runner import run_scenario
-    path = tmp_path / "exo_dead.toml"
-    path.write_text(f'[scenario]\nbase = "{ROOT}/cosim/scenarios/exo.toml"\nname = "exo_dead"\nstop = 24.0\n'
-                    f'[components]\nController = {{ fmu = "{project_fmus}/ControllerC.fmu" }}\n'
-                    f'Lidar = {{ fmu = "{project_fmus}/Lidar.fmu" }}\n'
-                    '[[events]]\ntime = 20.0\nset = { "Lidar.failed_sensors" = 255 }\n')
+    path = write_toml(tmp_path / "exo_dead.toml", f'[scenario]\nbase = "{ROOT}/cosim/scenarios/exo.toml"\n'
+                                                  'name = "exo_dead"\nstop = 24.0\n[[events]]\ntime = 20.0\n'
+                                                  'set = { "Lidar.failed_sensors" = 255 }\n')
     summary, r = run_scenario(path, None)
     assert summary["complete"]
     t = r["time"]

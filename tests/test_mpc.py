@@ -432,6 +432,33 @@ def test_the_mpc_follows_a_task_started_late(project_fmus, tmp_path):
                                                                               s0["metrics"]["M1_std_Nm"])
 
 
+def both_controllers_agree(project_fmus, n: int, parameters: dict, phase_valid=None):
+    """Controller and ControllerC fed the first n samples of the identification run's torque
+    (open loop, 1 ms steps, the task phase at a 6 s period; phase_valid(k) as that input if
+    given), with M1_ref = -3 N*m, warmup_gain 50 and `parameters`: the same commands (1e-6 N)
+    and statuses. Returns the Python controller's (F_cmd, status)."""
+    from fmpy.util import read_csv
+    from harness import FmuHarness
+    m1 = read_csv(MODEL_DATA)["Task.M1_meas"][:n]
+    inputs = ["M1_meas", "phase"] + (["phase_valid"] if phase_valid else [])
+    runs = {}
+    for fmu in ("Controller", "ControllerC"):
+        dut = FmuHarness(project_fmus / f"{fmu}.fmu", inputs, ["F_cmd", "status"],
+                         {"M1_ref": -3.0, "warmup_gain": 50.0, **parameters}, stop=20.0)
+        outs = []
+        for k, y in enumerate(m1):
+            u = {"M1_meas": float(y), "phase": (k * 1e-3 / 6.0) % 1.0}
+            if phase_valid:
+                u["phase_valid"] = phase_valid(k)
+            outs.append(dut.step(1e-3, **u))
+        dut.close()
+        runs[fmu] = (np.array([o["F_cmd"] for o in outs]), np.array([o["status"] for o in outs]))
+    (F_py, s_py), (F_c, s_c) = runs["Controller"], runs["ControllerC"]
+    assert np.max(np.abs(F_py - F_c)) <= 1e-6
+    assert np.array_equal(s_py, s_c)
+    return F_py, s_py
+
+
 @pytest.mark.parametrize("max_attempts, disturbance_gain, r_move, all_fail",
                          [(8, 0.0, 1e-6, False), (2, 0.0, 1e-6, True), (8, 1.0, 1e-9, True)])
 def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus, max_attempts, disturbance_gain, r_move,
@@ -444,21 +471,8 @@ def test_python_and_c_controllers_agree_through_fallback_solves(project_fmus, ma
     stops after as many (max_attempts 2: more steps fail altogether), and estimates the
     output disturbance alike (disturbance_gain 1: the estimate is held across the failed
     steps)."""
-    from fmpy.util import read_csv
-    from harness import FmuHarness
-    m1 = read_csv(MODEL_DATA)["Task.M1_meas"][:15000]
-    runs = {}
-    for fmu in ("Controller", "ControllerC"):
-        dut = FmuHarness(project_fmus / f"{fmu}.fmu", ["M1_meas", "phase"], ["F_cmd", "status"],
-                         {"M1_ref": -3.0, "r_move": r_move, "warmup_gain": 50.0, "max_attempts": max_attempts,
-                          "disturbance_gain": disturbance_gain},
-                         stop=20.0)
-        outs = [dut.step(1e-3, M1_meas=float(y), phase=(k * 1e-3 / 6.0) % 1.0) for k, y in enumerate(m1)]
-        dut.close()
-        runs[fmu] = (np.array([o["F_cmd"] for o in outs]), np.array([o["status"] for o in outs]))
-    (F_py, s_py), (F_c, s_c) = runs["Controller"], runs["ControllerC"]
-    assert np.max(np.abs(F_py - F_c)) <= 1e-6
-    assert np.array_equal(s_py, s_c)
+    F_py, s_py = both_controllers_agree(project_fmus, 15000, {"r_move": r_move, "max_attempts": max_attempts,
+                                                              "disturbance_gain": disturbance_gain})
     assert not all_fail or 2 in s_py       # the path where every attempt fails is covered too
 
 
@@ -468,20 +482,7 @@ def test_python_and_c_controllers_agree_while_the_phase_is_not_valid(project_fmu
     MPC runs: both controller FMUs ramp the command to zero with status 5 alike, warm up again
     until their memory holds a cycle and a window of valid phases (9 s + 6.5 s) and run the MPC
     after that: the same commands (1e-6 N) and statuses."""
-    from fmpy.util import read_csv
-    from harness import FmuHarness
-    m1 = read_csv(MODEL_DATA)["Task.M1_meas"][:17000]
-    runs = {}
-    for fmu in ("Controller", "ControllerC"):
-        dut = FmuHarness(project_fmus / f"{fmu}.fmu", ["M1_meas", "phase", "phase_valid"], ["F_cmd", "status"],
-                         {"M1_ref": -3.0, "warmup_gain": 50.0}, stop=20.0)
-        outs = [dut.step(1e-3, M1_meas=float(y), phase=(k * 1e-3 / 6.0) % 1.0,
-                         phase_valid=0 if 8000 <= k < 9000 else 1) for k, y in enumerate(m1)]
-        dut.close()
-        runs[fmu] = (np.array([o["F_cmd"] for o in outs]), np.array([o["status"] for o in outs]))
-    (F_py, s_py), (F_c, s_c) = runs["Controller"], runs["ControllerC"]
-    assert np.max(np.abs(F_py - F_c)) <= 1e-6
-    assert np.array_equal(s_py, s_c)
+    F_py, s_py = both_controllers_agree(project_fmus, 17000, {}, phase_valid=lambda k: 0 if 8000 <= k < 9000 else 1)
     lost = slice(8000, 9000)
     assert np.all(s_py[lost][1:] == 5) and 0 in s_py[:8000]
     assert np.all(s_py[9010:15400] == 1) and 0 in s_py[15600:]

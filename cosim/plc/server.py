@@ -239,7 +239,7 @@ class VirtualPlc:
 
 
 def _sleep_until(due: float) -> None:
-    """On the timer thread: return at perf_counter() >= due (the OS's sleep, about 0.1 ms late here)."""
+    """On the timer thread: return at perf_counter() >= due (the OS's sleep)."""
     while (left := due - time.perf_counter()) > 0:
         time.sleep(left)
 

@@ -104,8 +104,7 @@ class PlcLink:
         self._read: ua.ReadParameters | None = None
         self._request = 0
         self._latest: list | None = None     # refresh(): the outputs of the last exchange back
-        self._pending: tuple[concurrent.futures.Future, float, int] | None = None  # refresh(): under way,
-        self._session = 0                    # sent at (perf_counter), in this session (connections so far)
+        self._pending: tuple[concurrent.futures.Future, float] | None = None  # refresh(): under way, sent at
         self._messages: list[tuple[bool, str]] = []
         self._lock = threading.Lock()
         self._closed = False
@@ -138,20 +137,15 @@ class PlcLink:
 
     def refresh(self, inputs: Sequence[float | int | bool]) -> list | None:
         if not self.up:
-            self._pending = None
             return None
-        if self._pending is not None and self._pending[2] != self._session:
-            self._pending = None             # sent before a reconnection: its answer is not this session's
         if self._pending is not None:
-            future, sent, _ = self._pending
+            future, sent = self._pending
             if not future.done():
                 if time.perf_counter() - sent <= self.timeout:
                     return self._latest
                 future.cancel()
-                self._pending = None
                 self._lost(f"link to {self.endpoint} lost: no answer within {self.timeout:g} s")
                 return None
-            self._pending = None
             try:
                 self._latest, back = future.result()
             except Exception as e:
@@ -159,7 +153,7 @@ class PlcLink:
                 return None
             self.round_trip = back - sent
         self._pending = (asyncio.run_coroutine_threadsafe(self._timed_cycle(inputs), self._loop),
-                         time.perf_counter(), self._session)
+                         time.perf_counter())
         return self._latest
 
     def peek(self) -> list | None:
@@ -204,6 +198,7 @@ class PlcLink:
     def _lost(self, reason: str) -> None:
         """Down: report why once, reconnect in the background (unless already trying)."""
         self.up = False
+        self._pending = None                 # an exchange of the lost session is not waited for
         self._say(False, reason)
         if not self._closed and (self._reconnecting is None or self._reconnecting.done()):
             self._reconnecting = asyncio.run_coroutine_threadsafe(self._reconnect(), self._loop)
@@ -221,7 +216,6 @@ class PlcLink:
             await _discard(client)
             raise
         self._client = client
-        self._session += 1
 
     async def _secure(self, client: Client) -> None:
         c = self.credentials

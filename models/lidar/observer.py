@@ -39,25 +39,22 @@ class RigObserver:
     def __init__(self, pipeline: LidarPipeline, predictor: PosePredictor, phase: PhaseEstimator,
                  geometry: ArmGeometry = ArmGeometry()):
         self.pipeline, self.predictor, self.phase_estimator, self.geo = pipeline, predictor, phase, geometry
-        self.latency = 0.0
 
     def step(self, t: float, dt: float, phi1: float = math.nan, phi2: float = math.nan) -> RigReading:
         out = self.pipeline.step(t, phi1, phi2, dt)
-        if out is not None:
-            self.latency = out.latency
-            if self.predictor.update(out.estimate):
-                p = self.predictor.x
-                self.phase_estimator.observe(self.predictor.t, (p[0, 0], p[0, 1]), (p[1, 0], p[1, 1]))
+        if out is not None and self.predictor.update(out.estimate):
+            p = self.predictor.x
+            self.phase_estimator.observe(self.predictor.t, (p[0, 0], p[0, 1]), (p[1, 0], p[1, 1]))
         now = t + dt
         pred = self.predictor.predict(now)
         phase, status, period = self.phase_estimator.phase(now)
-        est = self.pipeline.output.estimate if self.pipeline.output else None
+        last = self.pipeline.output
+        est, latency = (last.estimate, last.latency) if last else (None, 0.0)
         if pred is None:                 # no valid frame yet: the last estimate (zeros before any), at rest
             q = (est.phi1, est.phi2) if est else (0.0, 0.0)
-            big = math.pi
-            pts = kin.forward(*q, self.geo.l1, self.geo.l2)
-            return RigReading(est, self.latency, q, (0.0, 0.0), (big, big), (pts.x_hand, pts.z_hand), False,
-                              phase, status, period, out is not None)
-        pts = kin.forward(*pred.phi, self.geo.l1, self.geo.l2)
-        return RigReading(est, self.latency, pred.phi, pred.dphi, pred.std, (pts.x_hand, pts.z_hand), pred.fresh,
-                          phase, status, period, out is not None)
+            phi, dphi, std, fresh = q, (0.0, 0.0), (math.pi, math.pi), False
+        else:
+            phi, dphi, std, fresh = pred.phi, pred.dphi, pred.std, pred.fresh
+        pts = kin.forward(*phi, self.geo.l1, self.geo.l2)
+        return RigReading(est, latency, phi, dphi, std, (pts.x_hand, pts.z_hand), fresh, phase, status, period,
+                          out is not None)

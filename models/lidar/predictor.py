@@ -42,7 +42,6 @@ class Prediction:
     dphi: tuple[float, float]
     std: tuple[float, float]       # rad, standard deviation of phi
     fresh: bool                    # a valid frame within max_horizon
-    age: float                     # s, time since the last valid frame's t_ref
 
 
 def _transition(h: float) -> np.ndarray:
@@ -111,4 +110,4 @@ class PosePredictor:
             dphi.append(x1 + h * x2)
             var = sum(f[i] * P[i][k] * f[k] for i in range(3) for k in range(3)) + q
             std.append(math.sqrt(max(var, 0.0)))
-        return Prediction((phi[0], phi[1]), (dphi[0], dphi[1]), (std[0], std[1]), age <= self.s.max_horizon, age)
+        return Prediction((phi[0], phi[1]), (dphi[0], dphi[1]), (std[0], std[1]), age <= self.s.max_horizon)
